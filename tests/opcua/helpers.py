@@ -50,3 +50,48 @@ def client_config(server: BackgroundPlantServer, **changes: Any) -> OpcUaPlantCo
         timeout=4.0,
     )
     return dataclasses.replace(config, **changes)
+
+
+async def forced_none_session(endpoint: str, username: str, password: str, op_node: str) -> str:
+    """A client that ignores the advertised endpoints and forces security policy None.
+
+    It opens a secure channel with policy None, creates and activates a session
+    with its password in clear text and writes 55.0 to ``op_node``. Returns
+    ``"refused at <stage>: <error>"`` or ``"accepted"``.
+    """
+    from asyncua import Client, ua
+
+    client = Client(endpoint, timeout=4)
+    await client.connect_socket()
+    stage = "hello"
+    try:
+        await client.send_hello()
+        stage = "OpenSecureChannel"
+        await client.open_secure_channel()
+        stage = "CreateSession"
+        params = ua.CreateSessionParameters()
+        params.ClientNonce = bytes(32)
+        params.ClientDescription = ua.ApplicationDescription(
+            ApplicationUri="urn:forced-none", ApplicationType=ua.ApplicationType.Client
+        )
+        params.EndpointUrl = endpoint
+        params.SessionName = "forced-none"
+        params.RequestedSessionTimeout = 60_000
+        created = await client.uaclient.create_session(params)
+        stage = "ActivateSession"
+        token = ua.UserNameIdentityToken()
+        token.UserName = username
+        token.Password = password.encode()
+        token.EncryptionAlgorithm = None
+        token.PolicyId = created.ServerEndpoints[0].UserIdentityTokens[0].PolicyId
+        await client.uaclient.activate_session(
+            ua.ActivateSessionParameters(UserIdentityToken=token)
+        )
+        stage = "Write"
+        node = client.get_node(op_node)
+        await node.write_value(ua.DataValue(ua.Variant(55.0, ua.VariantType.Double)))
+    except Exception as exc:  # the refusal is the answer
+        return f"refused at {stage}: {type(exc).__name__}: {exc}"
+    finally:
+        client.disconnect_socket()
+    return "accepted"

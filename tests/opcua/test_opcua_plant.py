@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import math
 import time
 from pathlib import Path
@@ -17,7 +19,13 @@ from loopdoctor.plant.certs import make_certificate
 from loopdoctor.plant.opcua import OpcUaPlant, open_opcua_plant
 from loopdoctor.plant.opcua_server import BackgroundPlantServer
 from loopdoctor.plant.simulated import SimulatedPlant
-from tests.opcua.helpers import PASSWORD_ENV, client_config, free_port
+from tests.opcua.helpers import (
+    PASSWORD,
+    PASSWORD_ENV,
+    client_config,
+    forced_none_session,
+    free_port,
+)
 
 # paper.toml: y = 14 + 0.9 · G(s) · u, noise std 0.22, stationary at u0 = 40
 Y0 = 14.0 + 0.9 * 40.0
@@ -182,6 +190,25 @@ def test_not_the_trusted_server_certificate(
 def test_no_security_against_a_secure_server(free_server: BackgroundPlantServer) -> None:
     with pytest.raises(PlantAuthError, match="offers no endpoint with no security; it offers: "):
         open_opcua_plant(client_config(free_server, security=None))
+
+
+def test_a_forced_security_none_channel_is_refused(
+    free_server: BackgroundPlantServer, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A client that ignores the advertised endpoints cannot open a None channel.
+
+    Without the guard asyncua accepts it: session, clear-text password, OP written.
+    """
+    srv = free_server.server
+    before = srv.op
+    with caplog.at_level(logging.WARNING, logger="loopdoctor.plant.opcua_server"):
+        answer = asyncio.run(
+            forced_none_session(srv.settings.endpoint, "engineer", PASSWORD, srv.node_id("OP"))
+        )
+    assert answer.startswith("refused at CreateSession"), answer
+    assert "BadSecurityPolicyRejected" in answer
+    assert srv.op == before
+    assert "CreateSession over security policy None refused" in caplog.text
 
 
 def test_other_policies_connect(free_server: BackgroundPlantServer) -> None:
