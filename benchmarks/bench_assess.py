@@ -2,7 +2,7 @@
 
 1. Accuracy (issue 9): the shipped labelled set (tests/data/assess, seed 2026) and a
    second one generated here with another seed (``LOOPDOCTOR_BENCH_SEED``, default
-   7), both by :func:`loopdoctor.monitor.dataset.generate` (200 loops: healthy,
+   7), both by :func:`loopdoctor.historian.dataset.generate` (200 loops: healthy,
    sticky valve, external sine, over-tight PI; several noise levels and sample
    times).  Per kind: loops flagged as oscillating, loops with PV flagged for
    stiction; then the three rates of the issue.
@@ -29,11 +29,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from loopdoctor.historian import plan_tasks, run_assessment
+from loopdoctor.historian.dataset import KINDS, LabelledLoop, generate, write
+from loopdoctor.historian.report import document
+from loopdoctor.historian.run import local_cluster, warm_up
 from loopdoctor.monitor.assessment import LoopAssessment
-from loopdoctor.monitor.dataset import KINDS, LabelledLoop, generate, write
-from loopdoctor.monitor.historian import plan_tasks, run_assessment
-from loopdoctor.monitor.historian.report import document
-from loopdoctor.monitor.historian.run import local_cluster, warm_up
 
 SAMPLES = 8640
 H = 10.0

@@ -65,7 +65,7 @@ class _Bar:
 
 
 def run(args: argparse.Namespace) -> int:
-    from loopdoctor.monitor.historian import (
+    from loopdoctor.historian import (
         plan_sessions,
         plan_tasks,
         run_assessment,
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
         write_html,
         write_json,
     )
-    from loopdoctor.monitor.historian.report import document
+    from loopdoctor.historian.report import document
 
     if (args.data is None) == (args.from_sessions is None):
         raise UsageError("give DATA or --from-sessions DIR (one of them)")

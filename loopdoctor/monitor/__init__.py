@@ -2,7 +2,7 @@
 historian assessment of many loops.
 
 Pure algorithms here (no I/O); reading historian files, Dask and the report
-writers live in :mod:`loopdoctor.monitor.historian`.
+writers live in :mod:`loopdoctor.historian`.
 """
 
 from loopdoctor.monitor.detector import (

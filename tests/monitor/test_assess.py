@@ -12,9 +12,9 @@ import pandas as pd
 import pytest
 
 from loopdoctor.cli import main
+from loopdoctor.historian import plan_tasks, run_assessment
+from loopdoctor.historian.report import COLUMNS, document
 from loopdoctor.monitor.assessment import assess_loop
-from loopdoctor.monitor.historian import plan_tasks, run_assessment
-from loopdoctor.monitor.historian.report import COLUMNS, document
 from loopdoctor.monitor.quality import prepare_loop
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "assess"

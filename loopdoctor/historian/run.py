@@ -16,8 +16,8 @@ from collections.abc import Callable
 from typing import Any
 
 from loopdoctor.errors import UsageError
+from loopdoctor.historian.sources import AssessTask, Plan
 from loopdoctor.monitor.assessment import LoopAssessment, rank
-from loopdoctor.monitor.historian.sources import AssessTask, Plan
 
 __all__ = ["Progress", "local_cluster", "run_assessment", "warm_up"]
 
@@ -86,7 +86,7 @@ def run_assessment(
     Parameters
     ----------
     plan
-        From :func:`loopdoctor.monitor.historian.plan_tasks` or ``plan_sessions``.
+        From :func:`loopdoctor.historian.plan_tasks` or ``plan_sessions``.
     workers
         Start a local Dask cluster of this many single-threaded worker
         processes for the run (closed afterwards).

@@ -12,7 +12,7 @@ levels (measurement noise std 1 %, 5 %, 12 % of |K|·1 %, white or filtered):
 Labels: oscillation for sticky, external and tight; stiction for sticky only.
 A tenth of the loops keep only OP, as many historian exports do.
 
-``python -m loopdoctor.monitor.dataset OUT_DIR [SEED]`` writes ``labelled.parquet``
+``python -m loopdoctor.historian.dataset OUT_DIR [SEED]`` writes ``labelled.parquet``
 (long form: loop, time, op, pv, sp) and ``labels.csv`` (the truth, and each
 loop's Tu, noise filter time constant, valve S and external period, for
 looking into misses; the assessment never reads them).  The shipped set is

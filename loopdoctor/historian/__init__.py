@@ -7,9 +7,9 @@
     write_json(results, "a.json"); write_csv(results, "a.csv"); write_html(results, "a.html")
 """
 
-from loopdoctor.monitor.historian.report import write_csv, write_html, write_json
-from loopdoctor.monitor.historian.run import run_assessment
-from loopdoctor.monitor.historian.sources import (
+from loopdoctor.historian.report import write_csv, write_html, write_json
+from loopdoctor.historian.run import run_assessment
+from loopdoctor.historian.sources import (
     AssessTask,
     HistorianInputError,
     Plan,
