@@ -24,7 +24,15 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy loopdoctor
 
-unit: $(STAMP)
+INTEROP := tests/interop/node_modules/.package-lock.json
+
+# node-opcua for the interoperability tests, where npm is there (skipped otherwise)
+$(INTEROP): tests/interop/package-lock.json
+	@if command -v npm >/dev/null 2>&1; then \
+		cd tests/interop && npm ci --no-audit --no-fund --loglevel=error; \
+	else echo "npm not found: the node-opcua interoperability tests are skipped"; fi
+
+unit: $(STAMP) $(INTEROP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 test: lint typecheck unit
