@@ -97,9 +97,9 @@ then in an unspecified state (restore a snapshot to go on).
 
 from loopdoctor.sfc.builder import ChartBuilder, MacroBuilder, Procedure
 from loopdoctor.sfc.context import Ctx, Event
-from loopdoctor.sfc.engine import Engine, check_json
+from loopdoctor.sfc.engine import Engine
 from loopdoctor.sfc.export import chart_to_dot, chart_to_json, engine_state
-from loopdoctor.sfc.model import Chart, JSONValue, StepKind
+from loopdoctor.sfc.model import Chart, JSONValue, StepKind, check_json
 from loopdoctor.sfc.plcopen import chart_to_plcopen
 from loopdoctor.sfc.record import ActiveStep, FrameState, ScanRecord
 from loopdoctor.sfc.svg import chart_to_svg

@@ -4,17 +4,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 from loopdoctor.errors import ChartError
-from loopdoctor.sfc.model import Body, JSONValue
+from loopdoctor.sfc.model import Body, JSONValue, check_json
 
-if TYPE_CHECKING:
-    from loopdoctor.sfc.engine import Engine
-
-__all__ = ["Ctx", "Event"]
+__all__ = ["Ctx", "Event", "Frame", "ScanState"]
 
 D = TypeVar("D")
+D_co = TypeVar("D_co", covariant=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,6 +21,33 @@ class Event:
 
     name: str
     data: JSONValue = None
+
+
+class ScanState(Protocol[D_co]):
+    """What a context reads of the engine that scans it (an :class:`Engine` is one).
+
+    Declared here so that the context needs nothing of the engine module.
+    """
+
+    @property
+    def now(self) -> float:
+        """The time of the current scan (s, on the injected clock)."""
+        ...
+
+    @property
+    def events(self) -> tuple[Event, ...]:
+        """The events consumed by the current scan."""
+        ...
+
+    @property
+    def outputs(self) -> frozenset[str]:
+        """The level outputs true after the last scan."""
+        ...
+
+    @property
+    def data(self) -> D_co:
+        """The chart data shared by every frame."""
+        ...
 
 
 class Ctx(Generic[D]):
@@ -62,7 +87,7 @@ class Ctx(Generic[D]):
 
     def __init__(
         self,
-        engine: Engine[D],
+        engine: ScanState[D],
         frame: Frame[D],
         data: D,
         params: Mapping[str, Any],
@@ -145,8 +170,6 @@ class Ctx(Generic[D]):
         ChartError
             If ``value`` is not a JSON value.
         """
-        from loopdoctor.sfc.engine import check_json
-
         check_json(value, f"result of {self.path or 'main'!r}")
         self._frame.result = value
 
@@ -177,7 +200,7 @@ class Frame(Generic[D]):
 
     def __init__(
         self,
-        engine: Engine[D],
+        engine: ScanState[D],
         body: Body[D],
         path: str,
         params: Mapping[str, Any],

@@ -9,43 +9,24 @@ from typing import Any, Generic, TypeVar
 
 from loopdoctor.errors import ChartError
 from loopdoctor.sfc.context import Event, Frame
-from loopdoctor.sfc.model import Chart, JSONValue, StepDef, StepKind, TransitionDef
+from loopdoctor.sfc.model import (
+    Chart,
+    JSONValue,
+    StepDef,
+    StepKind,
+    TransitionDef,
+    check_json,
+)
 from loopdoctor.sfc.record import ActiveStep, FrameState, ScanRecord
+from loopdoctor.sfc.snapshot import restore, take
 
-__all__ = ["Engine", "check_json"]
+__all__ = ["Engine"]
 
 D = TypeVar("D")
 
 _MACRO = StepKind.MACRO
 _PROCEDURE = StepKind.PROCEDURE
 _PROCESS = StepKind.PROCESS
-
-
-def check_json(value: Any, where: str) -> None:
-    """Raise :class:`ChartError` unless ``value`` is made of JSON values only.
-
-    Floats must be finite (JSON has no NaN or infinity); keys must be strings.
-    """
-    if value is None or isinstance(value, bool | int | str):
-        return
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            raise ChartError(f"{where}: {value!r} is not a finite number (JSON has no NaN/inf)")
-        return
-    if isinstance(value, list | tuple):
-        for k, item in enumerate(value):
-            check_json(item, f"{where}[{k}]")
-        return
-    if isinstance(value, dict):
-        for key, item in value.items():
-            if not isinstance(key, str):
-                raise ChartError(f"{where}: key {key!r} is not a string")
-            check_json(item, f"{where}[{key!r}]")
-        return
-    raise ChartError(
-        f"{where}: {value!r} ({type(value).__name__}) is not a JSON value"
-        " (None, bool, int, float, str, list, dict)"
-    )
 
 
 class Engine(Generic[D]):
@@ -188,14 +169,10 @@ class Engine(Generic[D]):
 
     def snapshot(self) -> dict[str, Any]:
         """The live state as JSON values (see :func:`loopdoctor.sfc.snapshot.take`)."""
-        from loopdoctor.sfc.snapshot import take
-
         return take(self)
 
     def restore(self, snapshot: Mapping[str, Any]) -> None:
         """Replace the live state by ``snapshot`` (taken from an identical chart)."""
-        from loopdoctor.sfc.snapshot import restore
-
         restore(self, snapshot)
 
     # --------------------------------------------------------------- the scan

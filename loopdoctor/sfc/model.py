@@ -10,9 +10,12 @@ order), so the engine is deterministic.
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Generic, TypeAlias, TypeVar
+
+from loopdoctor.errors import ChartError
 
 if TYPE_CHECKING:
     from loopdoctor.sfc.context import Ctx
@@ -27,6 +30,7 @@ __all__ = [
     "StepDef",
     "StepKind",
     "TransitionDef",
+    "check_json",
 ]
 
 D = TypeVar("D")
@@ -40,6 +44,33 @@ Condition: TypeAlias = Callable[["Ctx[D]"], object]
 Action: TypeAlias = Callable[["Ctx[D]"], object]
 #: The arguments of a procedure call: fixed, or computed from the caller's context at call time.
 Args: TypeAlias = Mapping[str, Any] | Callable[["Ctx[D]"], Mapping[str, Any]]
+
+
+def check_json(value: Any, where: str) -> None:
+    """Raise :class:`ChartError` unless ``value`` is made of JSON values only.
+
+    Floats must be finite (JSON has no NaN or infinity); keys must be strings.
+    """
+    if value is None or isinstance(value, bool | int | str):
+        return
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ChartError(f"{where}: {value!r} is not a finite number (JSON has no NaN/inf)")
+        return
+    if isinstance(value, list | tuple):
+        for k, item in enumerate(value):
+            check_json(item, f"{where}[{k}]")
+        return
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise ChartError(f"{where}: key {key!r} is not a string")
+            check_json(item, f"{where}[{key!r}]")
+        return
+    raise ChartError(
+        f"{where}: {value!r} ({type(value).__name__}) is not a JSON value"
+        " (None, bool, int, float, str, list, dict)"
+    )
 
 
 class StepKind(enum.Enum):

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 from loopdoctor.errors import ChartError
 from loopdoctor.sfc.context import Event, Frame
-from loopdoctor.sfc.model import Body, JSONValue, StepKind
+from loopdoctor.sfc.model import Body, JSONValue, StepKind, check_json
 
 if TYPE_CHECKING:
     from loopdoctor.sfc.engine import Engine
@@ -39,8 +39,6 @@ def take(engine: Engine[D]) -> dict[str, Any]:
     ChartError
         If a parameter, local variable or result is not a JSON value.
     """
-    from loopdoctor.sfc.engine import check_json
-
     frames: list[JSONValue] = []
     for f in engine._frames():
         kind = "main" if f is engine._main else ("call" if f.caller is not None else "process")
