@@ -26,8 +26,8 @@ from dataclasses import dataclass
 from functools import cache
 
 from loopdoctor.loopfile import LoopFile, ProcessConfig, parse_loopfile
+from loopdoctor.model import ProcessModel
 from loopdoctor.tuning.fit import reduce_model
-from loopdoctor.tuning.model import ProcessModel
 
 __all__ = ["BATCH", "NOISE_LEVELS", "VALVES", "BatchProcess", "by_name", "cases"]
 

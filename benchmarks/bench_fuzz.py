@@ -44,9 +44,9 @@ import numpy as np
 
 from loopdoctor.control.params import PIDParameters
 from loopdoctor.loopfile import ProcessConfig, parse_loopfile
+from loopdoctor.model import ProcessModel, as_process_model
 from loopdoctor.runtime.session import SessionOptions, run_session
 from loopdoctor.tuning.fit import reduce_model
-from loopdoctor.tuning.model import ProcessModel, as_process_model
 from loopdoctor.tuning.robustness import LoopAnalyzer, maximum_sensitivity
 
 R = TypeVar("R")

@@ -2,9 +2,9 @@
 
 Modules::
 
-    model       ProcessModel (gain, delay, poles, zeros), ultimate point, step response
-    sampled     exact ZOH discretisation with fractional delay; the real-time PID's
-                closed loop; load-step response and IAE
+    sampled     the real-time PID on the process's exact ZOH discretisation
+                (:meth:`loopdoctor.model.ProcessModel.discretise`): closed loop,
+                load-step response and IAE
     robustness  Ms, Mt, gain and phase margins, continuous or sampled (LoopAnalyzer)
     optimal     best_pid_for_ms: least load IAE under an Ms bound; setpoint weight
     fit         FOPDT/SOPDT step fits, the model fitted to all experiments
@@ -12,9 +12,15 @@ Modules::
     rules       Ziegler–Nichols, kappa-tau, AMIGO (both forms), SIMC, lambda, model-based
     tune        tune(rule, evidence, robustness, sample_time)
 
-Errors: :class:`TuningInputError` (an ``InputError``: exit code 2 on the CLI).
+The process model itself is :class:`loopdoctor.model.ProcessModel` (re-exported
+here with :class:`~loopdoctor.model.UltimatePoint` and
+:func:`~loopdoctor.model.as_process_model`, the types of the tuning functions).
+
+Errors: :class:`TuningInputError` (a ``ModelInputError``, an ``InputError``: exit
+code 2 on the CLI).
 """
 
+from loopdoctor.model import ProcessModel, UltimatePoint, as_process_model
 from loopdoctor.tuning.errors import TuningInputError
 from loopdoctor.tuning.fit import (
     StepFit,
@@ -25,7 +31,6 @@ from loopdoctor.tuning.fit import (
     reduce_model,
     ultimate_matched_model,
 )
-from loopdoctor.tuning.model import ProcessModel, UltimatePoint, as_process_model
 from loopdoctor.tuning.optimal import OptimalPID, best_pid_for_ms, setpoint_weight
 from loopdoctor.tuning.result import Tuning, TuningEvidence
 from loopdoctor.tuning.robustness import (
@@ -45,7 +50,6 @@ from loopdoctor.tuning.rules import (
 )
 from loopdoctor.tuning.sampled import (
     LoadResponse,
-    SampledProcess,
     load_iae,
     load_response,
 )
@@ -58,7 +62,6 @@ __all__ = [
     "OptimalPID",
     "ProcessModel",
     "Robustness",
-    "SampledProcess",
     "StepFit",
     "Tuning",
     "TuningEvidence",

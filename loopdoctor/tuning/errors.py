@@ -1,15 +1,19 @@
-"""The one error of the tuning layer: a bad argument, named with its value and what is allowed."""
+"""The one error of the tuning layer: a bad argument, named with its value and what is allowed.
+
+It is a :class:`~loopdoctor.model.ModelInputError`: catching that catches a bad
+process model and a bad tuning argument alike.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
-from loopdoctor.errors import InputError
+from loopdoctor.model.errors import ModelInputError
 
 __all__ = ["TuningInputError"]
 
 
-class TuningInputError(InputError, ValueError):
+class TuningInputError(ModelInputError):
     """An argument of a tuning function is missing or impossible.
 
     Parameters
@@ -23,7 +27,4 @@ class TuningInputError(InputError, ValueError):
     """
 
     def __init__(self, name: str, value: Any, allowed: str) -> None:
-        self.name = name
-        self.value = value
-        self.allowed = allowed
-        super().__init__(f"{name} = {value!r}: {allowed}")
+        super().__init__(name, value, allowed)

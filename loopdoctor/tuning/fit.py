@@ -27,8 +27,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy import optimize
 
+from loopdoctor.model import ProcessModel
 from loopdoctor.tuning.errors import TuningInputError
-from loopdoctor.tuning.model import ProcessModel
 
 __all__ = [
     "StepFit",

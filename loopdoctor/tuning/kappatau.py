@@ -51,8 +51,8 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from loopdoctor.model import ProcessModel
 from loopdoctor.tuning.errors import TuningInputError
-from loopdoctor.tuning.model import ProcessModel
 
 __all__ = [
     "DEFAULT_TABLES",

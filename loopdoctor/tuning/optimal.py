@@ -32,10 +32,10 @@ import numpy as np
 from scipy import optimize
 
 from loopdoctor.control.params import PIDParameters
+from loopdoctor.model import DiscreteModel, ProcessModel
 from loopdoctor.tuning.errors import TuningInputError
-from loopdoctor.tuning.model import ProcessModel
 from loopdoctor.tuning.robustness import LoopAnalyzer
-from loopdoctor.tuning.sampled import SampledProcess, check_sample_time, load_iae
+from loopdoctor.tuning.sampled import check_sample_time, load_iae
 
 __all__ = ["OptimalPID", "best_pid_for_ms", "setpoint_weight"]
 
@@ -75,13 +75,13 @@ def _check_structure(structure: str) -> Structure:
     raise TuningInputError("structure", structure, 'must be "PI" or "PID"')
 
 
-def _simulation_process(model: ProcessModel, h: float) -> SampledProcess:
+def _simulation_process(model: ProcessModel, h: float) -> DiscreteModel:
     """The sampled process used for the IAE; for h = 0 a fine sampling stands in."""
     if h > 0:
-        return SampledProcess.from_model(model, h)
+        return model.discretise(h)
     tar = model.time_scale()
     fine = min(tar / 50.0, max(tar / 400.0, model.delay / 10.0))
-    return SampledProcess.from_model(model, fine)
+    return model.discretise(fine)
 
 
 def best_pid_for_ms(

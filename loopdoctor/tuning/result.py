@@ -7,8 +7,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from loopdoctor.control.params import PIDParameters
+from loopdoctor.model import LagModel, ProcessModel, as_process_model
 from loopdoctor.tuning.errors import TuningInputError
-from loopdoctor.tuning.model import LagModel, ProcessModel, as_process_model
 
 __all__ = ["Tuning", "TuningEvidence"]
 

@@ -27,10 +27,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize
 
 from loopdoctor.control.params import PIDParameters
+from loopdoctor.model import DiscreteModel, ProcessModel
 from loopdoctor.tuning.errors import TuningInputError
-from loopdoctor.tuning.model import ProcessModel
 from loopdoctor.tuning.sampled import (
-    SampledProcess,
     check_sample_time,
     closed_loop,
     discrete_controller_response,
@@ -115,7 +114,7 @@ class LoopAnalyzer:
             decades = max(1.0, math.log10(hi / lo))
             log_part = np.geomspace(lo, hi, int(points * decades))
             lin_part = np.linspace(hi / 1000, hi, 1000)
-            self.sampled: SampledProcess | None = SampledProcess.from_model(model, h)
+            self.sampled: DiscreteModel | None = model.discretise(h)
         else:
             fastest = max([abs(p) for p in model.poles] + [abs(z) for z in model.zeros] + [1 / tar])
             hi = 1e4 * max(1.0 / tar, fastest)
@@ -429,14 +428,14 @@ def _parabolic_peak(w: FloatArray, s: FloatArray, i: int) -> tuple[float, float]
 def robustness(model: ProcessModel, pid: PIDParameters, sample_time: float = 0.0) -> Robustness:
     """Ms, Mt, margins of a PID on a process, continuous (h = 0) or sampled at h, s.
 
-        Examples
-        --------
-        >>> from loopdoctor.tuning.errors import TuningInputError
-    from loopdoctor.tuning.model import ProcessModel
-        >>> g = ProcessModel.fopdt(1.0, 1.0, 1.0)
-        >>> r = robustness(g, PIDParameters(K=0.5, Ti=1.0))
-        >>> r.stable, round(r.ms, 2)
-        (True, 1.59)
+    Examples
+    --------
+    >>> from loopdoctor.control.params import PIDParameters
+    >>> from loopdoctor.model import ProcessModel
+    >>> g = ProcessModel.fopdt(1.0, 1.0, 1.0)
+    >>> r = robustness(g, PIDParameters(K=0.5, Ti=1.0))
+    >>> r.stable, round(r.ms, 2)
+    (True, 1.59)
     """
     return LoopAnalyzer(model, sample_time).robustness(pid)
 

@@ -20,10 +20,10 @@ from typing import Literal
 from scipy import optimize
 
 from loopdoctor.control.params import PIDParameters
+from loopdoctor.model import ProcessModel
 from loopdoctor.tuning.errors import TuningInputError
 from loopdoctor.tuning.fit import reduce_model, ultimate_matched_model
 from loopdoctor.tuning.kappatau import KAPPA_RANGE, kappa_tau_ratios
-from loopdoctor.tuning.model import ProcessModel
 from loopdoctor.tuning.optimal import best_pid_for_ms, setpoint_weight
 from loopdoctor.tuning.result import Tuning
 from loopdoctor.tuning.robustness import LoopAnalyzer

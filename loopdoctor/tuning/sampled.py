@@ -1,11 +1,11 @@
 """The loop as really operated: ZOH-sampled process with fractional delay and the discrete PID.
 
-Process (exact zero-order hold; Åström & Wittenmark, *Computer-Controlled
-Systems*, 3rd ed., §2.3): with L = m·h + ε, 0 ≤ ε < h, the input held over
-[kh, (k+1)h) reaches the process ε seconds into the period, so
+Process: the exact zero-order-hold discretisation of the process model,
+:meth:`loopdoctor.model.ProcessModel.discretise` (a
+:class:`~loopdoctor.model.DiscreteModel`; Åström & Wittenmark,
+*Computer-Controlled Systems*, 3rd ed., §2.3): with L = m·h + ε, 0 ≤ ε < h,
 
     x(k+1) = Φ x(k) + Γ0 w(k−m) + Γ1 w(k−m−1),   y(k) = C x(k) + D w(k−j),
-    Φ = e^{Ah},  Γ0 = ∫_0^{h−ε} e^{As} ds B,  Γ1 = e^{A(h−ε)} ∫_0^{ε} e^{As} ds B,
 
 with j = m + 1 when ε > 0 and j = m otherwise.
 
@@ -33,13 +33,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from loopdoctor.control.params import PIDParameters
+from loopdoctor.model import DiscreteModel, ProcessModel
 from loopdoctor.tuning.errors import TuningInputError
-from loopdoctor.tuning.model import ProcessModel, _hold_integrals
 
 __all__ = [
     "ClosedLoop",
     "LoadResponse",
-    "SampledProcess",
     "closed_loop",
     "discrete_controller_response",
     "load_iae",
@@ -56,87 +55,6 @@ def check_sample_time(sample_time: float) -> float:
     if not (math.isfinite(h) and h >= 0):
         raise TuningInputError("sample_time", sample_time, "must be a finite number >= 0 s")
     return h
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class SampledProcess:
-    """The exact ZOH discretisation of a :class:`ProcessModel` at sample time h.
-
-    Attributes
-    ----------
-    model
-        The continuous process.
-    sample_time
-        h, s.
-    Phi, Gamma0, Gamma1, C, D
-        The matrices of the module docstring (Gamma1 = 0 when ε = 0).
-    delay_samples
-        m = floor(L/h).
-    feedthrough_lag
-        j: y(k) contains D·w(k − j).
-    """
-
-    model: ProcessModel
-    sample_time: float
-    Phi: FloatArray
-    Gamma0: FloatArray
-    Gamma1: FloatArray
-    C: FloatArray
-    D: float
-    delay_samples: int
-    feedthrough_lag: int
-
-    @classmethod
-    def from_model(cls, model: ProcessModel, sample_time: float) -> SampledProcess:
-        """Discretise exactly; the dead time need not be a multiple of h."""
-        h = check_sample_time(sample_time)
-        if h == 0:
-            raise TuningInputError("sample_time", sample_time, "must be > 0 s to sample")
-        ss = model.state_space()
-        n = ss.A.shape[0]
-        L = model.delay
-        m = math.floor(L / h + 1e-9)
-        eps = L - m * h
-        if eps < 1e-9 * h:
-            eps = 0.0
-        if n:
-            Phi, Gam = _hold_integrals(ss.A, ss.B, h)
-            if eps == 0.0:
-                G0, G1 = Gam, np.zeros(n)
-            else:
-                E_rest, G_rest = _hold_integrals(ss.A, ss.B, h - eps)
-                _, G_eps = _hold_integrals(ss.A, ss.B, eps)
-                G0, G1 = G_rest, E_rest @ G_eps
-        else:
-            Phi, G0, G1 = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
-        j = m + 1 if eps > 0 else m
-        if ss.D != 0 and j == 0:
-            raise TuningInputError(
-                "process",
-                model.describe(),
-                "a biproper process needs a dead time for a sampled loop (no algebraic loop)",
-            )
-        return cls(model, h, Phi, G0, G1, ss.C, ss.D, m, j)
-
-    @property
-    def order(self) -> int:
-        """Number of process states n."""
-        return int(self.Phi.shape[0])
-
-    def frequency_response(self, omega: ArrayLike) -> ComplexArray:
-        """H(e^{iωh}) for angular frequencies ω, rad/s (pulse transfer function)."""
-        w = np.asarray(omega, dtype=float)
-        z = np.exp(1j * w * self.sample_time)
-        m = self.delay_samples
-        out = self.D * z ** (-self.feedthrough_lag)
-        n = self.order
-        if n:
-            M = z[..., None, None] * np.eye(n) - self.Phi
-            rhs = np.stack([self.Gamma0, self.Gamma1], axis=-1).astype(complex)
-            X = np.linalg.solve(M, np.broadcast_to(rhs, (*w.shape, n, 2)))
-            cx = np.einsum("i,...ik->...k", self.C, X)
-            out = out + (cx[..., 0] + cx[..., 1] / z) * z ** (-m)
-        return np.asarray(out, dtype=np.complex128)
 
 
 def discrete_controller_response(
@@ -176,7 +94,7 @@ class ClosedLoop:
         return float(np.max(np.abs(np.linalg.eigvals(self.A))))
 
 
-def closed_loop(process: SampledProcess, pid: PIDParameters) -> ClosedLoop:
+def closed_loop(process: DiscreteModel, pid: PIDParameters) -> ClosedLoop:
     """The linear closed loop of the sampled process and the real-time PID (no saturation).
 
     State: process x (n), input history w(k−1) … w(k−m−1), I(k), D(k−1), y(k−1).
@@ -302,7 +220,7 @@ def _simulate_step(loop: ClosedLoop, n_min: int, n_max: int, tol: float) -> tupl
 
 
 def load_response(
-    model: ProcessModel | SampledProcess,
+    model: ProcessModel | DiscreteModel,
     pid: PIDParameters,
     sample_time: float | None = None,
     *,
@@ -352,7 +270,7 @@ def _control_signal(loop: ClosedLoop, n: int) -> FloatArray:
 
 
 def load_iae(
-    model: ProcessModel | SampledProcess,
+    model: ProcessModel | DiscreteModel,
     pid: PIDParameters,
     sample_time: float | None = None,
 ) -> float:
@@ -374,9 +292,13 @@ def load_iae(
     return float(h * np.sum(np.abs(y)))
 
 
-def _sampled(model: ProcessModel | SampledProcess, sample_time: float | None) -> SampledProcess:
-    if isinstance(model, SampledProcess):
+def _sampled(model: ProcessModel | DiscreteModel, sample_time: float | None) -> DiscreteModel:
+    """The discretised process: ``model`` itself, or its ZOH discretisation at h > 0 s."""
+    if isinstance(model, DiscreteModel):
         return model
     if sample_time is None:
         raise TuningInputError("sample_time", None, "needed with a continuous model, > 0 s")
-    return SampledProcess.from_model(model, sample_time)
+    h = check_sample_time(sample_time)
+    if h == 0:
+        raise TuningInputError("sample_time", sample_time, "must be > 0 s to sample")
+    return model.discretise(h)

@@ -11,9 +11,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import replace
 
+from loopdoctor.model import ModelInputError, ProcessModel
 from loopdoctor.tuning.errors import TuningInputError
 from loopdoctor.tuning.fit import reconcile_with_ultimate, ultimate_matched_model
-from loopdoctor.tuning.model import ProcessModel
 from loopdoctor.tuning.result import Tuning, TuningEvidence
 from loopdoctor.tuning.rules import (
     _need,
@@ -59,7 +59,7 @@ def _passes_near(m: ProcessModel, e: TuningEvidence, extra: float) -> bool:
     assert e.ultimate_gain is not None and e.ultimate_period is not None
     try:
         up = m.with_delay(m.delay + extra).ultimate_point()
-    except TuningInputError:
+    except ModelInputError:
         return False
     ku, tu = abs(e.ultimate_gain), e.ultimate_period
     tol_k = max(0.05, 2.0 * (e.ultimate_gain_uncertainty or 0.0) / ku)

@@ -12,7 +12,7 @@ from numpy.testing import assert_allclose
 from scipy import optimize, signal
 
 from loopdoctor.loopfile import ProcessConfig
-from loopdoctor.tuning import ProcessModel, TuningInputError, as_process_model
+from loopdoctor.model import ModelInputError, ProcessModel, as_process_model
 
 
 def test_paper_process_ultimate_point() -> None:
@@ -57,7 +57,7 @@ def test_underdamped_ultimate_point_against_unwrapped_grid() -> None:
 
 
 def test_first_order_without_delay_has_no_ultimate_point() -> None:
-    with pytest.raises(TuningInputError, match="no ultimate point"):
+    with pytest.raises(ModelInputError, match="no ultimate point"):
         ProcessModel.fopdt(1.0, 0.0, 5.0).ultimate_point()
 
 
@@ -114,7 +114,7 @@ def test_as_process_model_accepts_lag_descriptions() -> None:
 
     m = as_process_model(Fit())
     assert m.time_constants == (3.0,)
-    with pytest.raises(TuningInputError, match="model"):
+    with pytest.raises(ModelInputError, match="model"):
         as_process_model(42)  # type: ignore[arg-type]
 
 
@@ -128,7 +128,7 @@ def test_as_process_model_accepts_lag_descriptions() -> None:
     ],
 )
 def test_bad_models_are_refused(kwargs: dict[str, object], name: str) -> None:
-    with pytest.raises(TuningInputError, match=name):
+    with pytest.raises(ModelInputError, match=name):
         ProcessModel(**kwargs)  # type: ignore[arg-type]
 
 

@@ -10,8 +10,8 @@ import pytest
 from loopdoctor.cli import main
 from loopdoctor.control.params import PIDParameters
 from loopdoctor.loopfile import load_loopfile
+from loopdoctor.model import as_process_model
 from loopdoctor.runtime.session import SessionOptions, run_session
-from loopdoctor.tuning.model import as_process_model
 from loopdoctor.tuning.robustness import maximum_sensitivity
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "loopdoctor" / "examples"

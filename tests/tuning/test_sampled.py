@@ -11,7 +11,8 @@ from numpy.testing import assert_allclose
 from scipy import signal
 
 from loopdoctor.control.params import PIDParameters
-from loopdoctor.tuning import ProcessModel, SampledProcess, load_iae, load_response
+from loopdoctor.model import DiscreteModel
+from loopdoctor.tuning import ProcessModel, load_iae, load_response
 from loopdoctor.tuning.sampled import closed_loop
 
 
@@ -25,7 +26,7 @@ def _c2d_with_delay(
 
 def test_integer_delay_frequency_response_matches_python_control() -> None:
     g = ProcessModel.from_time_constants(0.9, 3.0, (10.0, 5.0), (2.0,))
-    sp = SampledProcess.from_model(g, 1.0)
+    sp = g.discretise(1.0)
     ref = _c2d_with_delay([0.9 * 2.0, 0.9], list(np.polymul([10, 1], [5, 1])), 1.0, 3)
     w = np.linspace(0.01, math.pi, 40)
     expected = np.array([complex(control.evalfr(ref, np.exp(1j * x))) for x in w])
@@ -37,7 +38,7 @@ def test_fractional_delay_step_matches_continuous_response(delay: float) -> None
     # a held step starting at k = 0 is a continuous step: y(kh) = s(kh − L) exactly
     g = ProcessModel.from_time_constants(1.5, delay, (4.0, 1.5))
     h = 1.0
-    sp = SampledProcess.from_model(g, h)
+    sp = g.discretise(h)
     n = 40
     x = np.zeros(sp.order)
     buf = [0.0] * (sp.delay_samples + 1)
@@ -53,7 +54,7 @@ def test_fractional_delay_step_matches_continuous_response(delay: float) -> None
     assert_allclose(ys, np.interp(t - delay, tt, yy, left=0.0), atol=2e-6)
 
 
-def _direct_loop(sp: SampledProcess, pid: PIDParameters, n: int) -> np.ndarray:
+def _direct_loop(sp: DiscreteModel, pid: PIDParameters, n: int) -> np.ndarray:
     """The real-time PID law written out sample by sample, unit load at the input."""
     h = sp.sample_time
     assert pid.Ti is not None
@@ -79,7 +80,7 @@ def _direct_loop(sp: SampledProcess, pid: PIDParameters, n: int) -> np.ndarray:
 
 def test_closed_loop_matches_the_written_out_pid_law() -> None:
     g = ProcessModel.from_time_constants(0.9, 10.4, (10.0, 10.0, 10.0))
-    sp = SampledProcess.from_model(g, 1.0)
+    sp = g.discretise(1.0)
     pid = PIDParameters(K=0.7, Ti=22.0, Td=8.0, N=10.0)
     r = load_response(sp, pid, duration=600.0)
     assert_allclose(r.y, _direct_loop(sp, pid, 600), atol=1e-12)
@@ -100,12 +101,12 @@ def test_unstable_loop_has_infinite_iae_and_spectral_radius_above_one() -> None:
     g = ProcessModel.fopdt(1.0, 5.0, 5.0)
     pid = PIDParameters(K=5.0, Ti=5.0)
     assert load_iae(g, pid, 0.5) == math.inf
-    assert closed_loop(SampledProcess.from_model(g, 0.5), pid).spectral_radius() > 1.0
+    assert closed_loop(g.discretise(0.5), pid).spectral_radius() > 1.0
 
 
 def test_closed_loop_poles_match_python_control() -> None:
     h = 1.0
-    sp = SampledProcess.from_model(ProcessModel.from_time_constants(1.0, 2.0, (6.0, 3.0)), h)
+    sp = ProcessModel.from_time_constants(1.0, 2.0, (6.0, 3.0)).discretise(h)
     pid = PIDParameters(K=1.2, Ti=9.0, Td=1.5, N=10.0)
     G = _c2d_with_delay([1.0], list(np.polymul([6, 1], [3, 1])), h, 2)
     a = pid.Td / (pid.Td + pid.N * h)
