@@ -18,53 +18,15 @@ supervisor object and recorders.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import NamedTuple, Protocol
+from typing import Protocol
 
-from loopdoctor.plant.base import Plant, SampleStatus
+from loopdoctor.control.sample import ScanSample
+from loopdoctor.plant.base import Plant
 from loopdoctor.runtime.clock import Clock, SimulatedClock
 
 _INF = float("inf")
 
 __all__ = ["RealTime", "Recorder", "ScanLoop", "ScanSample", "Supervisor", "SupervisorFailure"]
-
-
-class ScanSample(NamedTuple):
-    """What one scan saw and did (a named tuple: cheap to make every scan).
-
-    Attributes
-    ----------
-    k
-        Sample index from the start of the session.
-    t
-        Process time, s (k·h).
-    y
-        The measurement (NaN when there is none).
-    r
-        The setpoint of the real-time layer (its reference in relay mode).
-    u
-        The control signal written to the plant, %.
-    mode
-        ``"manual"``, ``"auto"`` or ``"relay"``.
-    status
-        The measurement's status.
-    ok
-        A usable measurement (good status, finite value).
-    link_ok
-        False while a remote plant is unreachable.
-    valve_position
-        The true valve position where the plant knows it, %.
-    """
-
-    k: int
-    t: float
-    y: float
-    r: float
-    u: float
-    mode: str
-    status: SampleStatus
-    ok: bool
-    link_ok: bool
-    valve_position: float | None
 
 
 class RealTime(Protocol):

@@ -14,9 +14,9 @@ from collections.abc import Callable
 from typing import Any
 
 from loopdoctor.control.realtime import RealTimeController
+from loopdoctor.control.sample import ScanSample
 from loopdoctor.loopfile import LoopFile
 from loopdoctor.monitor.detector import OscillationDetector, parameters_from_tuning
-from loopdoctor.runtime.scan import ScanSample
 from loopdoctor.sfc import Engine, ScanRecord
 from loopdoctor.supervisor.charts import build_main_chart
 from loopdoctor.supervisor.data import Listener, LoopData, PlantHooks

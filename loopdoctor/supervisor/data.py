@@ -19,8 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from loopdoctor.control.realtime import RealTimeController
+from loopdoctor.control.sample import ScanSample
 from loopdoctor.loopfile import LoopFile
-from loopdoctor.runtime.scan import ScanSample
 
 __all__ = ["Experiment", "Listener", "LoopData", "NullListener", "PlantHooks"]
 

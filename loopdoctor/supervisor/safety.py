@@ -22,7 +22,7 @@ import math
 from typing import Any
 
 from loopdoctor.analysis.detectors import SensorFaultDetector
-from loopdoctor.runtime.scan import ScanSample
+from loopdoctor.control.sample import ScanSample
 
 __all__ = ["SensorWatch"]
 
