@@ -8,7 +8,9 @@ taking the parsed namespace and returning the exit code.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -28,6 +30,26 @@ COMMANDS: tuple[str, ...] = (
     "plant_server",
     "assess",
 )
+
+
+#: The variables by which a user sets the BLAS thread count; any of them set wins.
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def blas_threads() -> contextlib.AbstractContextManager[object]:
+    """One BLAS thread while a command runs, unless the user chose a count.
+
+    The numerics work on small matrices, where BLAS threads only cost (4–10×
+    slower on a busy 2-core machine, measured with ``benchmarks/bench_tuning.py``).
+    The limit is set on the loaded BLAS library (threadpoolctl) and undone on
+    exit; the environment is not touched.
+    """
+    if any(name in os.environ for name in BLAS_THREAD_VARIABLES):
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+
+    limits: contextlib.AbstractContextManager[object] = threadpool_limits(limits=1, user_api="blas")
+    return limits
 
 
 class _Parser(argparse.ArgumentParser):
@@ -61,7 +83,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        code: int = args.func(args)
+        with blas_threads():
+            code: int = args.func(args)
     except LoopdoctorError as exc:
         print(f"loopdoctor {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
