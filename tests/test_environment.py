@@ -71,6 +71,5 @@ def test_a_command_runs_on_one_blas_thread_and_the_count_comes_back(
 
 def test_a_thread_count_the_user_set_wins(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("OMP_NUM_THREADS", "2")
-    with threadpool_limits(limits=2, user_api="blas"):
-        with blas_threads():
-            assert set(_blas_threads()) == {2}
+    with threadpool_limits(limits=2, user_api="blas"), blas_threads():
+        assert set(_blas_threads()) == {2}
