@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from typing import Literal, NamedTuple, Protocol, runtime_checkable
 
-__all__ = ["Measurement", "Plant", "RepairablePlant", "SampleStatus"]
+__all__ = ["Measurement", "Plant", "SampleStatus"]
 
 SampleStatus = Literal["good", "uncertain", "bad"]
 
@@ -81,13 +81,4 @@ class Plant(Protocol):
 
     def close(self) -> None:
         """Release connections; the plant is left at its last output."""
-        ...
-
-
-@runtime_checkable
-class RepairablePlant(Plant, Protocol):
-    """A simulated plant whose faulty valve can be replaced (``on_valve_fault = "repair"``)."""
-
-    def repair_valve(self) -> None:
-        """Replace the valve by a linear one at the same position."""
         ...
