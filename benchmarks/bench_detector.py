@@ -18,9 +18,10 @@ import numpy as np
 
 from loopdoctor.control.params import PIDParameters
 from loopdoctor.loopfile import EventConfig, NoiseConfig, ProcessConfig, SimulatedPlantConfig
+from loopdoctor.model import ProcessModel
 from loopdoctor.monitor.detector import parameters_from_tuning
 from loopdoctor.monitor.offline import detect
-from loopdoctor.monitor.simloop import run_closed_loop, ultimate_point
+from loopdoctor.runtime.simulate import run_closed_loop
 
 PROCESS = ProcessConfig(gain=0.9, delay=10.0, time_constants=(10.0, 10.0, 10.0), bias=14.0)
 PID_KT = PIDParameters(K=0.88, Ti=26.0, Td=6.9)
@@ -36,7 +37,7 @@ def _error(noise: NoiseConfig, events: tuple[EventConfig, ...], duration: float,
 
 
 def main() -> None:
-    tu = ultimate_point(PROCESS).ultimate_period
+    tu = ProcessModel.from_config(PROCESS).ultimate_point().period
     t0 = time.perf_counter()
     print(
         f"Tu = {tu:.1f} s; delay in periods after a load sine starts (— = no alarm in 30 periods)"

@@ -6,18 +6,25 @@ a Choudhury stiction valve (S = 2, J = 1), filtered measurement noise (std 0.22,
 discrete-time ``nlsys`` (dt = h) whose state holds the ZOH-discretised process,
 the delay as a buffer of past valve positions, the valve and the PID; the noise
 is its input.  loopdoctor runs it through the general scan loop (ScanLoop +
-SimulatedPlant + RealTimeController, the supervisor's path) and through the fused
-kernel of :mod:`loopdoctor.runtime.fastsim` (what-if runs, bulk data).  All
-compute the same sequence (checked), then are timed: best of several runs,
-interleaved, wall and CPU time (of the calling thread: idle BLAS threads
-spinning after a numpy call would otherwise be counted).  The fused kernel's
-first call in a process also generates and compiles its kernel and discretises
-the process (both cached afterwards); it is timed separately with cleared
-caches ("cold").
+SimulatedPlant + RealTimeController, the supervisor's path, one sample per call
+of the compiled kernel of :mod:`loopdoctor.plant.kernel`) and through the batch
+path (:func:`loopdoctor.runtime.simulate.simulate_batch`: the same kernel, many
+samples per call; what-if runs, bulk data).  All compute the same sequence
+(checked), then are timed: best of several runs, interleaved, wall and CPU time
+(of the calling thread: idle BLAS threads spinning after a numpy call would
+otherwise be counted).  The batch path's first call in a process also
+discretises the process (cached afterwards); it is timed separately with the
+cache cleared ("cold").  Numba's compilation is cached on disk (``cache=True``):
+:func:`compile_cost` measures a first call in a fresh interpreter with an empty
+cache and with a warm one.
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 
@@ -31,10 +38,10 @@ from loopdoctor.loopfile import (
     SimulatedPlantConfig,
     ValveConfig,
 )
-from loopdoctor.plant.process import DiscreteProcess
+from loopdoctor.plant.process import discretise
 from loopdoctor.plant.simulated import SimulatedPlant
-from loopdoctor.runtime import fastsim
 from loopdoctor.runtime.scan import ScanLoop, ScanSample
+from loopdoctor.runtime.simulate import simulate_batch
 
 N = 10_000
 H = 1.0
@@ -87,7 +94,7 @@ def run_python_control(noise: np.ndarray) -> tuple[float, np.ndarray]:
     import control as ct
 
     t0 = time.perf_counter()
-    proc = DiscreteProcess(_config().process, H, w0=U0)  # only for its exact Φ, Γ, C
+    proc = discretise(_config().process, H)  # only for its exact Φ, Γ, C
     Phi = np.array(proc.phi)
     G0 = np.array(proc.gamma0)
     C = np.array(proc.c)
@@ -131,19 +138,43 @@ def run_python_control(noise: np.ndarray) -> tuple[float, np.ndarray]:
         return np.array([14.0 + C @ z[:n] + inp[0]])
 
     sys = ct.nlsys(update, output, states=nstates, inputs=1, outputs=1, dt=H)
-    z0 = np.r_[proc.x, np.full(nb, U0), U0, 0.0, 0.0, U0, U0]
+    z0 = np.r_[proc.steady_state(U0), np.full(nb, U0), U0, 0.0, 0.0, U0, U0]
     T = np.arange(N) * H
     resp = ct.input_output_response(sys, T, noise[None, :], z0)
     return time.perf_counter() - t0, np.asarray(resp.outputs).reshape(-1)
 
 
-def run_fused() -> tuple[float, np.ndarray]:
-    """(seconds, y) of N samples through the fused kernel."""
+def run_batch() -> tuple[float, np.ndarray]:
+    """(seconds, y) of N samples through the batch path."""
     t0 = time.perf_counter()
-    res = fastsim.simulate_fast(
-        _config(), N, u0=U0, output_limits=(0.0, 100.0), pid=PI, setpoint=50.0
-    )
+    res = simulate_batch(_config(), N, u0=U0, output_limits=(0.0, 100.0), pid=PI, setpoint=50.0)
     return time.perf_counter() - t0, res.y
+
+
+_FIRST_CALL = (
+    "import time; t0 = time.perf_counter(); "
+    "from benchmarks.bench_sim import run_batch; run_batch(); "
+    "print(time.perf_counter() - t0)"
+)
+
+
+def compile_cost() -> tuple[float, float]:
+    """(s, s): import + first batch run in a fresh interpreter, empty and warm numba cache."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": root}
+        for _ in range(2):
+            done = subprocess.run(
+                [sys.executable, "-c", _FIRST_CALL],
+                env=env,
+                cwd=root,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            out.append(float(done.stdout.split()[-1]))
+    return out[0], out[1]
 
 
 def _timed(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
@@ -159,19 +190,19 @@ def _timed(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
 
 
 def main() -> None:
-    # cold: the first fused run, kernel generation + compilation + discretisation included
-    fastsim.clear_caches()
+    # cold: the first batch run with the discretisation not yet cached
+    discretise.cache_clear()
     c0 = time.thread_time()
-    cold_wall, y_fu = run_fused()
+    cold_wall, y_fu = run_batch()
     cold_cpu = time.thread_time() - c0
     _, y_ld, noise = run_loopdoctor()
     _, y_pc = run_python_control(noise)
     agree_pc = float(np.max(np.abs(y_ld - y_pc)))
     agree_fu = float(np.max(np.abs(y_ld - y_fu)))
-    best = {"scan": (np.inf, np.inf), "fused": (np.inf, np.inf), "pc": (np.inf, np.inf)}
+    best = {"scan": (np.inf, np.inf), "batch": (np.inf, np.inf), "pc": (np.inf, np.inf)}
     runs: dict[str, Callable[[], object]] = {
         "scan": run_loopdoctor,
-        "fused": run_fused,
+        "batch": run_batch,
         "pc": lambda: run_python_control(noise),
     }
     for _ in range(3):  # interleaved, so that a burst of load hits all alike
@@ -181,8 +212,8 @@ def main() -> None:
     pc_w, pc_c = best["pc"]
     rows = [
         ("loopdoctor ScanLoop (general path)", *best["scan"]),
-        ("loopdoctor fused kernel (warm)", *best["fused"]),
-        ("loopdoctor fused kernel (cold: first call)", cold_wall, cold_cpu),
+        ("loopdoctor batch kernel (warm)", *best["batch"]),
+        ("loopdoctor batch kernel (cold: discretisation not cached)", cold_wall, cold_cpu),
         ("python-control nlsys (dt = h)", pc_w, pc_c),
     ]
     print("| simulator | wall s | wall µs/sample | CPU µs/sample | python-control / this (CPU) |")
@@ -190,12 +221,17 @@ def main() -> None:
     for name, w, c in rows:
         print(f"| {name} | {w:.4f} | {w / N * 1e6:.2f} | {c / N * 1e6:.2f} | {pc_c / c:.1f}× |")
     print(
-        f"\nspeed-up over python-control, fused kernel: {pc_c / best['fused'][1]:.1f}× CPU, "
-        f"{pc_w / best['fused'][0]:.1f}× wall (cold: {pc_c / cold_cpu:.1f}× CPU); "
+        f"\nspeed-up over python-control, batch kernel: {pc_c / best['batch'][1]:.1f}× CPU, "
+        f"{pc_w / best['batch'][0]:.1f}× wall (cold: {pc_c / cold_cpu:.1f}× CPU); "
         f"scan loop: {pc_c / best['scan'][1]:.1f}× CPU"
     )
     print(
-        f"max |Δy|: python-control vs scan loop {agree_pc:.2e}, fused vs scan loop {agree_fu:.2e}"
+        f"max |Δy|: python-control vs scan loop {agree_pc:.2e}, batch vs scan loop {agree_fu:.2e}"
+    )
+    empty, warm = compile_cost()
+    print(
+        f"fresh interpreter, import + first batch run: {empty:.2f} s with an empty numba "
+        f"cache (compilation), {warm:.2f} s with the cache filled"
     )
     with open("/proc/loadavg") as f:
         print(f"load average at the end: {f.read().split()[0]}")

@@ -1,4 +1,4 @@
-"""The loop file: reading and validating ``../shared/LOOPFILE.md`` exactly.
+"""The loop file: reading and validating ``docs/LOOPFILE.md`` exactly.
 
 A loop file (TOML) describes one loop: how to reach the process (``[plant]``),
 what the operator tells the system (``[setup]``, the paper's Figure 2) and how an
@@ -44,6 +44,7 @@ from loopdoctor.errors import LoopFileError
 __all__ = [
     "TUNING_RULES",
     "EventConfig",
+    "LoadConfig",
     "LoopFile",
     "NoiseConfig",
     "OpcUaPlantConfig",
@@ -58,6 +59,8 @@ __all__ = [
 ]
 
 ValveModel = Literal["linear", "backlash", "stiction"]
+Characteristic = Literal["linear", "equal_percentage", "quick_opening"]
+CHARACTERISTICS: tuple[Characteristic, ...] = ("linear", "equal_percentage", "quick_opening")
 EventKind = Literal["valve", "load_step", "load_sine", "gain", "sensor"]
 SensorFault = Literal["frozen", "nan", "spike", "offline"]
 
@@ -80,9 +83,11 @@ MAX_SAMPLE_TIME_FRACTION = 0.5
 
 @dataclass(frozen=True, slots=True)
 class ProcessConfig:
-    """y = bias + gain · G(s) · valve_position, with G(0) = 1 and dead time ``delay``.
+    """y = bias + gain · G(s) · w, with G(0) = 1 and dead time ``delay``; w = f(x) + load.
 
     Exactly one of ``time_constants`` (with ``zeros``) or ``num``/``den`` is set.
+    With ``integrating``, y = bias + gain · G(s)/s · (w − balance): ``gain`` is
+    then in units of y per second per %, and ``bias`` is y at t = 0.
     """
 
     gain: float
@@ -92,6 +97,8 @@ class ProcessConfig:
     num: tuple[float, ...] | None = None
     den: tuple[float, ...] | None = None
     bias: float = 0.0
+    integrating: bool = False
+    balance: float = 0.0
 
     def time_scale(self) -> float:
         """Average residence time Tar = L + Σ T_den − Σ T_num, s (Åström & Hägglund 1995)."""
@@ -109,6 +116,14 @@ class NoiseConfig:
 
     std: float = 0.0
     time_constant: float = 0.0
+    quantisation: float = 0.0  # y is reported in whole multiples of this; 0 = none
+
+
+@dataclass(frozen=True, slots=True)
+class LoadConfig:
+    """``[plant.load]``: an unmeasured load at the process input."""
+
+    random_walk: float = 0.0  # σ of a Brownian drift, % per √s; 0 = none
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,6 +135,9 @@ class ValveConfig:
     stiction: float = 0.0
     slip_jump: float = 0.0
     range: tuple[float, float] = (0.0, 100.0)
+    characteristic: Characteristic = "linear"
+    rangeability: float = 50.0  # equal_percentage: f = 100·R^(x/100 − 1)
+    rate_limit: float = 0.0  # the actuator's fastest travel, % per s; 0 = none
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,6 +172,7 @@ class SimulatedPlantConfig:
     valve: ValveConfig = field(default_factory=ValveConfig)
     events: tuple[EventConfig, ...] = ()
     type: Literal["simulated"] = "simulated"
+    load: LoadConfig = field(default_factory=LoadConfig)
 
 
 @dataclass(frozen=True, slots=True)
@@ -376,6 +395,12 @@ def _integer(key: str, v: Any) -> int:
     return v
 
 
+def _boolean(key: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise LoopFileError(key, v, "must be true or false")
+    return v
+
+
 def _string(key: str, v: Any) -> str:
     if not isinstance(v, str):
         raise LoopFileError(key, v, "must be a string")
@@ -466,8 +491,14 @@ def _plant(t: _Table) -> PlantConfig:
         noise = NoiseConfig(
             std=n.get("std", _nonnegative, 0.0),
             time_constant=n.get("time_constant", _nonnegative, 0.0),
+            quantisation=n.get("quantisation", _nonnegative, 0.0),
         )
-        n.finish(("std", "time_constant"))
+        n.finish(("std", "time_constant", "quantisation"))
+    load = LoadConfig()
+    if t.has("load"):
+        lt = _Table("plant.load", t.raw("load"))
+        load = LoadConfig(random_walk=lt.get("random_walk", _nonnegative, 0.0))
+        lt.finish(("random_walk",))
     valve = ValveConfig()
     if t.has("valve"):
         valve = _valve(_Table("plant.valve", t.raw("valve")), ValveConfig())
@@ -478,9 +509,9 @@ def _plant(t: _Table) -> PlantConfig:
             raise LoopFileError("plant.event", raw, "must be an array of tables [[plant.event]]")
         for i, item in enumerate(raw):
             events.append(_event(_Table(f"plant.event[{i}]", item), valve))
-    t.finish(("type", "sample_time", "seed", "process", "noise", "valve", "event"))
+    t.finish(("type", "sample_time", "seed", "process", "noise", "load", "valve", "event"))
     tar = process.time_scale()
-    if h > MAX_SAMPLE_TIME_FRACTION * tar:
+    if h > MAX_SAMPLE_TIME_FRACTION * tar and not (process.integrating and tar == 0):
         raise LoopFileError(
             "plant.sample_time",
             h,
@@ -494,6 +525,7 @@ def _plant(t: _Table) -> PlantConfig:
         noise=noise,
         valve=valve,
         events=tuple(events),
+        load=load,
     )
 
 
@@ -581,6 +613,14 @@ def _process(t: _Table) -> ProcessConfig:
         raise LoopFileError("plant.process.gain", gain, "must be non-zero")
     delay = t.get("delay", _nonnegative, 0.0)
     bias = t.get("bias", _number, 0.0)
+    integrating = t.get("integrating", _boolean, False)
+    balance = t.get("balance", _number, 0.0)
+    if t.has("balance") and not integrating:
+        raise LoopFileError(
+            "plant.process.balance",
+            balance,
+            "only an integrating process has a balance; set integrating = true or leave it out",
+        )
     has_tc = t.has("time_constants") or t.has("zeros")
     has_poly = t.has("num") or t.has("den")
     if has_tc and has_poly:
@@ -592,7 +632,7 @@ def _process(t: _Table) -> ProcessConfig:
     if has_poly:
         num: tuple[float, ...] = t.get("num", _numbers, (1.0,))
         den = t.need("den", _numbers, "the denominator polynomial in s, highest power first")
-        t.finish(("gain", "delay", "bias", "num", "den"))
+        t.finish(("gain", "delay", "bias", "integrating", "balance", "num", "den"))
         if not den or den[-1] == 0:
             raise LoopFileError(
                 "plant.process.den", list(den), "needs a non-zero constant term (no integrator)"
@@ -616,10 +656,18 @@ def _process(t: _Table) -> ProcessConfig:
                 list(den),
                 "poles must be stable (negative real parts); open-loop stable processes only",
             )
-        return ProcessConfig(gain=gain, delay=delay, num=num, den=den, bias=bias)
+        return ProcessConfig(
+            gain=gain,
+            delay=delay,
+            num=num,
+            den=den,
+            bias=bias,
+            integrating=integrating,
+            balance=balance,
+        )
     tcs = t.need("time_constants", _numbers, "a list of time constants in s, each > 0")
     zeros: tuple[float, ...] = t.get("zeros", _numbers, ())
-    t.finish(("gain", "delay", "bias", "time_constants", "zeros"))
+    t.finish(("gain", "delay", "bias", "integrating", "balance", "time_constants", "zeros"))
     for tc in tcs:
         if tc <= 0:
             raise LoopFileError(
@@ -636,11 +684,19 @@ def _process(t: _Table) -> ProcessConfig:
         raise LoopFileError(
             "plant.process.zeros", list(zeros), "at most as many zeros as time constants"
         )
-    if not tcs and delay == 0:
+    if not tcs and delay == 0 and not integrating:
         raise LoopFileError(
             "plant.process.time_constants", [], "a static process needs a delay or a lag"
         )
-    return ProcessConfig(gain=gain, delay=delay, time_constants=tcs, zeros=zeros, bias=bias)
+    return ProcessConfig(
+        gain=gain,
+        delay=delay,
+        time_constants=tcs,
+        zeros=zeros,
+        bias=bias,
+        integrating=integrating,
+        balance=balance,
+    )
 
 
 def _trim(p: tuple[float, ...]) -> tuple[float, ...]:
@@ -650,7 +706,16 @@ def _trim(p: tuple[float, ...]) -> tuple[float, ...]:
     return p[i:]
 
 
-_VALVE_KEYS = ("model", "backlash", "stiction", "slip_jump", "range")
+_VALVE_KEYS = (
+    "model",
+    "backlash",
+    "stiction",
+    "slip_jump",
+    "range",
+    "characteristic",
+    "rangeability",
+    "rate_limit",
+)
 
 
 def _valve(t: _Table, base: ValveConfig, *, finish: bool = True) -> ValveConfig:
@@ -659,9 +724,22 @@ def _valve(t: _Table, base: ValveConfig, *, finish: bool = True) -> ValveConfig:
     stiction = t.get("stiction", _nonnegative, base.stiction if model == "stiction" else 0.0)
     slip = t.get("slip_jump", _nonnegative, base.slip_jump if model == "stiction" else 0.0)
     rng = t.get("range", _pair, base.range)
+    char = t.get("characteristic", _choice(CHARACTERISTICS), str(base.characteristic))
+    rangeability = t.get("rangeability", _number, base.rangeability)
+    if not rangeability > 1:
+        raise LoopFileError(
+            t.key("rangeability"), rangeability, "must be > 1 (the ratio of largest to least flow)"
+        )
+    rate_limit = t.get("rate_limit", _nonnegative, base.rate_limit)
     if finish:
         t.finish(_VALVE_KEYS)
-    return _finish_valve(t, model, backlash, stiction, slip, rng)
+    valve = _finish_valve(t, model, backlash, stiction, slip, rng)
+    return replace(
+        valve,
+        characteristic=CHARACTERISTICS[CHARACTERISTICS.index(char)],
+        rangeability=rangeability,
+        rate_limit=rate_limit,
+    )
 
 
 def _finish_valve(

@@ -36,7 +36,8 @@ from loopdoctor.loopfile import (
     SimulatedPlantConfig,
     ValveConfig,
 )
-from loopdoctor.monitor.simloop import run_closed_loop, ultimate_point
+from loopdoctor.model import ProcessModel
+from loopdoctor.runtime.simulate import run_closed_loop
 
 __all__ = ["KINDS", "LabelledLoop", "generate", "main"]
 
@@ -70,8 +71,8 @@ def _one(kind: str, index: int, rng: np.random.Generator, samples: int) -> Label
     process = ProcessConfig(
         gain=gain, delay=delay, time_constants=(t_const,) * order, bias=float(rng.uniform(10, 90))
     )
-    up = ultimate_point(process)
-    ku, tu = up.ultimate_gain, up.ultimate_period
+    up = ProcessModel.from_config(process).ultimate_point()
+    ku, tu = up.gain, up.period
     h = round(float(tu / rng.uniform(15.0, 40.0)), 2)  # historians keep round intervals
     level = float(NOISE_LEVELS[index % len(NOISE_LEVELS)])
     noise = NoiseConfig(

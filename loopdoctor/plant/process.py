@@ -1,7 +1,8 @@
 """Exact zero-order-hold discretisation of a linear process with dead time.
 
-The process of LOOPFILE.md is y = bias + Kp·G(s)·e^{-sL}·w with G(0) = 1, where w
-is the process input (the valve position plus any load).  With w held constant
+The process of LOOPFILE.md is y = bias + Kp·G(s)·e^{-sL}·w with G(0) = 1, or, for
+an integrating process, y = bias + Kp·G(s)/s·e^{-sL}·(w − balance), where w is
+the process input (the valve's flow plus any load).  With w held constant
 between samples (zero-order hold) the sampled system is exact, whatever the
 dead time: write L = m·h + f with an integer m ≥ 0 and 0 ≤ f < h; over one period
 the delayed input is w(k−m−1) for the first f seconds and w(k−m) for the rest, so
@@ -12,18 +13,22 @@ the delayed input is w(k−m−1) for the first f seconds and w(k−m) for the r
 
 (Åström & Wittenmark, *Computer-Controlled Systems*, 3rd ed., §2.3, "Systems with
 time delay").  The integrals are blocks of one matrix exponential of the
-augmented matrix [[A, B], [0, 0]] (Van Loan 1978).
+augmented matrix [[A, B], [0, 0]] (Van Loan 1978), which needs no inverse of A:
+an integrating process is discretised the same way.
 
-The per-sample update works on plain Python floats: for the low orders of
-process models this is several times faster than numpy calls.
+The simulator (:mod:`loopdoctor.plant.kernel`) advances these matrices.  The
+realisation of a self-regulating process is scipy's controller canonical form
+(``tf2ss``), which the simulator has always used: the same floats, so the same
+runs for the same seed.  An integrating process is G(s) followed by an
+integrator whose state is y − bias, so that "at rest at t = 0" is plain: the
+lags are stationary for their input at t = 0 and y = bias.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -32,21 +37,25 @@ from scipy import linalg, signal
 
 from loopdoctor.loopfile import ProcessConfig
 
-__all__ = ["DiscreteProcess", "StateSpace", "process_polynomials", "state_space"]
+__all__ = ["Discretisation", "StateSpace", "discretise", "process_polynomials", "state_space"]
+
+FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
 class StateSpace:
     """A continuous-time state-space model dx/dt = A x + B w, y = C x + D w."""
 
-    A: NDArray[np.float64]
-    B: NDArray[np.float64]
-    C: NDArray[np.float64]
+    A: FloatArray
+    B: FloatArray
+    C: FloatArray
     D: float
 
 
-def process_polynomials(config: ProcessConfig) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def process_polynomials(config: ProcessConfig) -> tuple[FloatArray, FloatArray]:
     """Numerator and denominator of Kp·G(s) (highest power first), with G(0) = 1.
+
+    The integrator of an integrating process is not included.
 
     Examples
     --------
@@ -71,8 +80,8 @@ def process_polynomials(config: ProcessConfig) -> tuple[NDArray[np.float64], NDA
     return config.gain * np.asarray(num, dtype=float), np.asarray(den, dtype=float)
 
 
-def state_space(config: ProcessConfig) -> StateSpace:
-    """A minimal state-space realisation of Kp·G(s) (without the dead time)."""
+def _lag_state_space(config: ProcessConfig) -> StateSpace:
+    """A minimal realisation of Kp·G(s), the dead time and any integrator left out."""
     num, den = process_polynomials(config)
     if len(den) == 1:  # a static gain (pure dead-time process)
         return StateSpace(
@@ -87,7 +96,28 @@ def state_space(config: ProcessConfig) -> StateSpace:
     )
 
 
-def _integrals(A: NDArray[np.float64], B: NDArray[np.float64], tau: float) -> tuple[Any, Any]:
+def state_space(config: ProcessConfig) -> StateSpace:
+    """A realisation of the process without the dead time: Kp·G(s), or Kp·G(s)/s.
+
+    For an integrating process the last state is the integrator's output
+    (y − bias): A = [[A_g, 0], [C_g, 0]], B = [B_g; D_g], C = [0 … 0, 1], D = 0.
+    """
+    g = _lag_state_space(config)
+    if not config.integrating:
+        return g
+    n = g.A.shape[0]
+    A = np.zeros((n + 1, n + 1))
+    A[:n, :n] = g.A
+    A[n, :n] = g.C.reshape(-1)
+    B = np.zeros((n + 1, 1))
+    B[:n] = g.B.reshape(n, 1)
+    B[n, 0] = g.D
+    C = np.zeros((1, n + 1))
+    C[0, n] = 1.0
+    return StateSpace(A, B, C, 0.0)
+
+
+def _integrals(A: FloatArray, B: FloatArray, tau: float) -> tuple[Any, Any]:
     """e^{Aτ} and ∫_0^τ e^{As} ds B, from one exponential of the augmented matrix."""
     n = A.shape[0]
     M = np.zeros((n + 1, n + 1))
@@ -97,201 +127,111 @@ def _integrals(A: NDArray[np.float64], B: NDArray[np.float64], tau: float) -> tu
     return E[:n, :n], E[:n, n]
 
 
-class DiscreteProcess:
-    """The sampled process: exact ZOH with a dead time that need not be a multiple of h.
+@dataclass(frozen=True, slots=True, eq=False)
+class Discretisation:
+    """The sampled process at sample time h (see the module docstring).
 
-    Parameters
+    Attributes
     ----------
-    config
-        The process of the loop file.
-    sample_time
-        The sample time h, s.
-    w0
-        The process input the process is stationary at when created, %.
+    phi
+        Φ = e^{Ah}, n×n.
+    gamma0
+        Γ0, the weight of w(k−m) in x(k+1).
+    gamma1
+        Γ1, the weight of w(k−m−1) in x(k+1) (zero for a whole-sample delay).
+    c
+        C of y = bias + C x + D w.
+    d
+        D, the direct term (non-zero for a biproper process only), units of y per %.
+    delay_samples
+        m = floor(L/h).
+    fractional
+        True when L is not a whole number of samples: D then sees w(k−m−1).
+    integrating
+        True for an integrating process (its input is w − balance).
+    """
+
+    phi: FloatArray
+    gamma0: FloatArray
+    gamma1: FloatArray
+    c: FloatArray
+    d: float
+    delay_samples: int
+    fractional: bool
+    integrating: bool
+
+    @property
+    def order(self) -> int:
+        """The number of states n."""
+        return int(self.phi.shape[0])
+
+    def steady_state(self, w: float) -> FloatArray:
+        """The state at rest for a constant input w, % (integrating: y − bias = 0).
+
+        For an integrating process the lags are stationary for w and the
+        integrator's state is 0, so y = bias; it drifts from there unless w = 0.
+        """
+        n = self.order
+        if not n:
+            return np.zeros(0)
+        G = self.gamma0 + self.gamma1
+        if not self.integrating:
+            return np.asarray(np.linalg.solve(np.eye(n) - self.phi, G * w), dtype=float)
+        x = np.zeros(n)
+        if n > 1:
+            lags = slice(0, n - 1)
+            x[lags] = np.linalg.solve(np.eye(n - 1) - self.phi[lags, lags], G[lags] * w)
+        return x
+
+
+@lru_cache(maxsize=128)
+def discretise(config: ProcessConfig, sample_time: float) -> Discretisation:
+    """The exact ZOH discretisation of a loop file's process at h = ``sample_time``, s.
+
+    Cached (the configuration is a frozen value); the arrays are read-only.
 
     Examples
     --------
-    A first-order process with a delay of 2.5 samples, step from 0 to 1 at k = 0:
+    A first-order process with a delay of 2.5 samples:
 
     >>> from loopdoctor.loopfile import ProcessConfig
-    >>> p = DiscreteProcess(ProcessConfig(gain=1.0, delay=2.5, time_constants=(4.0,)), 1.0)
-    >>> ys = []
-    >>> for k in range(5):
-    ...     ys.append(round(p.output(), 6))
-    ...     p.update(1.0)
-    >>> ys
-    [0.0, 0.0, 0.0, 0.117503, 0.312711]
+    >>> d = discretise(ProcessConfig(gain=1.0, delay=2.5, time_constants=(4.0,)), 1.0)
+    >>> d.delay_samples, d.fractional, round(float(d.phi[0, 0]), 6)
+    (2, True, 0.778801)
     """
-
-    __slots__ = (
-        "_C",
-        "_D",
-        "_G0",
-        "_G1",
-        "_Phi",
-        "_buffer",
-        "_d_uses_old",
-        "_m",
-        "_n",
-        "_next_state",
-        "_output",
-        "bias",
-        "config",
-        "sample_time",
-        "x",
+    if not sample_time > 0:
+        raise ValueError(f"sample_time = {sample_time!r}: must be > 0")
+    h = float(sample_time)
+    ss = state_space(config)
+    n = ss.A.shape[0]
+    L = config.delay
+    m = math.floor(L / h + 1e-12)
+    f = L - m * h
+    if f < 1e-12 * max(1.0, h):
+        f = 0.0
+    if n:
+        Phi, Gamma_full = _integrals(ss.A, ss.B, h)
+        if f == 0.0:
+            G0, G1 = Gamma_full, np.zeros(n)
+        else:
+            E_hf, Gamma_hf = _integrals(ss.A, ss.B, h - f)
+            _, Gamma_f = _integrals(ss.A, ss.B, f)
+            G0, G1 = Gamma_hf, E_hf @ Gamma_f
+    else:
+        Phi, G0, G1 = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
+    arrays = [
+        np.array(a, dtype=float).reshape(shape)
+        for a, shape in ((Phi, (n, n)), (G0, (n,)), (G1, (n,)), (ss.C, (n,)))
+    ]
+    for a in arrays:
+        a.flags.writeable = False
+    return Discretisation(
+        phi=arrays[0],
+        gamma0=arrays[1],
+        gamma1=arrays[2],
+        c=arrays[3],
+        d=ss.D,
+        delay_samples=m,
+        fractional=f > 0.0,
+        integrating=config.integrating,
     )
-
-    def __init__(self, config: ProcessConfig, sample_time: float, w0: float = 0.0) -> None:
-        if not sample_time > 0:
-            raise ValueError(f"sample_time = {sample_time!r}: must be > 0")
-        self.config = config
-        self.sample_time = h = float(sample_time)
-        self.bias = config.bias
-        ss = state_space(config)
-        n = self._n = ss.A.shape[0]
-        L = config.delay
-        m = math.floor(L / h + 1e-12)
-        f = L - m * h
-        if f < 1e-12 * max(1.0, h):
-            f = 0.0
-        self._m = m
-        if n:
-            Phi, Gamma_full = _integrals(ss.A, ss.B, h)
-            if f == 0.0:
-                G0, G1 = Gamma_full, np.zeros(n)
-            else:
-                E_hf, Gamma_hf = _integrals(ss.A, ss.B, h - f)
-                _, Gamma_f = _integrals(ss.A, ss.B, f)
-                G0, G1 = Gamma_hf, E_hf @ Gamma_f
-        else:
-            Phi, G0, G1 = np.zeros((0, 0)), np.zeros(0), np.zeros(0)
-        self._Phi = [[float(v) for v in row] for row in Phi]
-        self._G0 = [float(v) for v in G0]
-        self._G1 = [float(v) for v in G1]
-        self._C = [float(v) for v in ss.C.reshape(-1)]
-        self._next_state = _compile_state_update(self._Phi, self._G0, self._G1)
-        self._output = _compile_output(self.bias, self._C)
-        self._D = ss.D
-        # y(k) sees w(k−m) when the delay is a whole number of samples, else w(k−m−1)
-        self._d_uses_old = f > 0.0
-        # buffer holds w(k−m−1) ... w(k−1) (m + 1 values, oldest first)
-        self._buffer: deque[float] = deque([float(w0)] * (m + 1), maxlen=m + 1)
-        self.x = self.steady_state(w0)
-
-    def steady_state(self, w: float) -> list[float]:
-        """The state at which the process is stationary with input w."""
-        if not self._n:
-            return []
-        Phi = np.array(self._Phi)
-        G = np.array(self._G0) + np.array(self._G1)
-        xs = np.linalg.solve(np.eye(self._n) - Phi, G * w)
-        return [float(v) for v in xs]
-
-    @property
-    def phi(self) -> list[list[float]]:
-        """Φ = e^{Ah} (a copy)."""
-        return [list(row) for row in self._Phi]
-
-    @property
-    def gamma0(self) -> list[float]:
-        """Γ0, the weight of w(k−m) in x(k+1)."""
-        return list(self._G0)
-
-    @property
-    def gamma1(self) -> list[float]:
-        """Γ1, the weight of w(k−m−1) in x(k+1) (zero for a whole-sample delay)."""
-        return list(self._G1)
-
-    @property
-    def c(self) -> list[float]:
-        """C of y = bias + C x + D w."""
-        return list(self._C)
-
-    @property
-    def d(self) -> float:
-        """D, the direct term (non-zero for a biproper process only)."""
-        return self._D
-
-    @property
-    def uses_old_input(self) -> bool:
-        """True when the D term sees w(k−m−1) (a fractional delay), else w(k−m)."""
-        return self._d_uses_old
-
-    @property
-    def delay_samples(self) -> int:
-        """m = floor(L/h)."""
-        return self._m
-
-    def output(self, w_now: float | None = None) -> float:
-        """y(k) at the current instant (bias included).
-
-        ``w_now`` is the input applied at this instant; it matters only for a
-        biproper process (D ≠ 0) without dead time.
-        """
-        y = self._output(self.x)
-        if self._D:
-            if self._d_uses_old:
-                w = self._buffer[0]
-            elif self._m >= 1:
-                w = self._buffer[1]
-            else:
-                w = self._buffer[-1] if w_now is None else w_now
-            y += self._D * w
-        return y
-
-    def update(self, w: float) -> None:
-        """Apply w over [k·h, (k+1)·h) and move the state to k+1."""
-        buf = self._buffer
-        if self._m == 0:
-            self.x = self._next_state(self.x, w, buf[0])
-        else:
-            self.x = self._next_state(self.x, buf[1], buf[0])
-        buf.append(w)
-
-    def state(self) -> dict[str, Any]:
-        """JSON-serialisable state (for crash recovery)."""
-        return {"x": list(self.x), "buffer": list(self._buffer)}
-
-    def restore(self, state: dict[str, Any]) -> None:
-        """Continue from a :meth:`state`."""
-        self.x = [float(v) for v in state["x"]]
-        self._buffer = deque((float(v) for v in state["buffer"]), maxlen=self._m + 1)
-
-
-def _compile_output(bias: float, C: list[float]) -> Callable[[list[float]], float]:
-    """bias + C x as straight-line float code (see :func:`_compile_state_update`)."""
-    terms = [f"{c!r} * x[{j}]" for j, c in enumerate(C) if c != 0.0]
-    source = f"def output(x):\n    return {bias!r} + {' + '.join(terms) or '0.0'}\n"
-    namespace: dict[str, Any] = {}
-    exec(compile(source, "<DiscreteProcess output>", "exec"), namespace)
-    fn: Callable[[list[float]], float] = namespace["output"]
-    return fn
-
-
-def _compile_state_update(
-    Phi: list[list[float]], G0: list[float], G1: list[float]
-) -> Callable[[list[float], float, float], list[float]]:
-    """x(k+1) = Φ x + Γ0 w_new + Γ1 w_old as straight-line float code.
-
-    The coefficients are written with ``repr`` (exact round trip), so the
-    result equals the matrix product up to the order of the additions; for the
-    low orders of process models this is several times faster than loops or
-    numpy calls, which matters for the scan loop's per-sample cost.
-    """
-    n = len(Phi)
-    if n == 0:
-        return lambda x, w_new, w_old: x
-    rows = []
-    for i in range(n):
-        terms = [f"{Phi[i][j]!r} * x{j}" for j in range(n) if Phi[i][j] != 0.0]
-        if G0[i] != 0.0:
-            terms.append(f"{G0[i]!r} * w_new")
-        if G1[i] != 0.0:
-            terms.append(f"{G1[i]!r} * w_old")
-        rows.append(" + ".join(terms) or "0.0")
-    unpack = ", ".join(f"x{j}" for j in range(n)) + ("," if n == 1 else "")
-    source = f"def next_state(x, w_new, w_old):\n    {unpack} = x\n    return [{', '.join(rows)}]\n"
-    namespace: dict[str, Any] = {}
-    exec(compile(source, "<DiscreteProcess state update>", "exec"), namespace)
-    fn: Callable[[list[float], float, float], list[float]] = namespace["next_state"]
-    return fn

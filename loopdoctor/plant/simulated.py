@@ -1,15 +1,25 @@
-"""The simulated plant: process + dead time + valve + measurement noise + events.
+"""The simulated plant: process + dead time + valve + measurement noise + load + events.
+
+A thin wrapper around the one simulator, :mod:`loopdoctor.plant.kernel`: the
+plant's state lives in the kernel's arrays, and every sample, one sample at a
+time (:meth:`SimulatedPlant.advance`) or many at once
+(:meth:`SimulatedPlant.run`), is advanced by the same compiled code.
 
 Per sample k (t = k·h): ``read()`` returns y(k); ``write(u)`` gives the command
 u(k); ``advance()`` moves the valve with u(k) and holds the process input
-w = valve position + load over [k·h, (k+1)·h) (zero-order hold), then applies the
-events that fall due at k+1.
+w = f(valve position) + load over [k·h, (k+1)·h) (zero-order hold), then applies
+the events that fall due at k+1.
 
 Noise (LOOPFILE.md ``[plant.noise]``): white Gaussian noise through a first-order
 low-pass filter with time constant Tf, scaled so the *filtered* noise has the
 given standard deviation: n(k+1) = a·n(k) + √(1−a²)·σ·v(k), a = e^{−h/Tf}
 (the exact sampling of the continuous filter; a = 0 for white noise).  It starts
-from its stationary distribution.  Same seed, same run.
+from its stationary distribution.  The reading is rounded to whole multiples of
+``quantisation``.  Same seed, same run.
+
+Load (``[plant.load]``): a random walk, walk(k+1) = walk(k) + σ_w·√h·v'(k), from
+0 at t = 0, so that its variance at t is σ_w²·t; its deviates v' come from a
+generator of their own, so the measurement noise of a seed does not depend on it.
 
 Events (``[[plant.event]]``), at ``at`` s from the start or ``after_installed``
 s after :meth:`SimulatedPlant.installed`:
@@ -30,27 +40,27 @@ s after :meth:`SimulatedPlant.installed`:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from loopdoctor.loopfile import EventConfig, SimulatedPlantConfig, ValveConfig
-from loopdoctor.plant.base import Measurement, SampleStatus
-from loopdoctor.plant.process import DiscreteProcess
-from loopdoctor.plant.valve import Valve, make_valve
+from loopdoctor.plant import kernel as kn
+from loopdoctor.plant.base import Measurement
+from loopdoctor.plant.process import discretise
 
-__all__ = ["OpenLoopRun", "SimulatedPlant", "run_open_loop"]
+__all__ = ["NOISE_BLOCK", "OpenLoopRun", "SimulatedPlant", "run_open_loop"]
 
 #: Normal deviates drawn at a time (the noise sequence of a seed does not depend on it).
 NOISE_BLOCK = 4096
+_TOL = 1e-9  # tolerance on event instants, s
 
 
-@dataclass(frozen=True, slots=True)
-class _Scheduled:
-    event: EventConfig
-    index: int
+def _walk_rng(seed: int) -> np.random.Generator:
+    """The random walk's own generator (the noise keeps the seed's sequence)."""
+    return np.random.default_rng([seed, 1])
 
 
 class SimulatedPlant:
@@ -61,43 +71,59 @@ class SimulatedPlant:
     config
         ``[plant]`` of a loop file (``type = "simulated"``).
     u0
-        The control signal at which the process starts stationary, % (the
+        The control signal at which the process starts at rest, % (the
         operator's operating point).
     """
 
     def __init__(self, config: SimulatedPlantConfig, u0: float = 0.0) -> None:
         self.config = config
-        self.h = config.sample_time
+        self.h = h = config.sample_time
         self.k = 0
         self.u = float(u0)
-        self.valve_config: ValveConfig = config.valve
-        self.valve: Valve = make_valve(config.valve, u0)
-        self.load = 0.0
-        self.sine: tuple[float, float, float, float | None] | None = None  # amp, period, t0, until
-        self.gain_factor = 1.0
-        self.gain_anchor = 0.0
-        self.process = DiscreteProcess(config.process, self.h, w0=self.valve.x)
         self.installed_at: float | None = None
-        self.sensor_fault: str | None = None
-        self.sensor_until = -math.inf
-        self.frozen_y = math.nan
-        self.last_y = math.nan
         self.repairs = 0
-        std = config.noise.std
-        tf = config.noise.time_constant
-        self.noise_a = math.exp(-self.h / tf) if tf > 0 else 0.0
-        self.noise_b = std * math.sqrt(1.0 - self.noise_a**2)
-        self.noise_std = std
+        disc = discretise(config.process, h)
+        n, m = disc.order, disc.delay_samples
+        P = np.zeros(kn.P_MATRICES + n * n + 3 * n)
+        P[kn.P_N], P[kn.P_M], P[kn.P_FRAC] = n, m, float(disc.fractional)
+        P[kn.P_BIAS], P[kn.P_D] = config.process.bias, disc.d
+        P[kn.P_BALANCE] = config.process.balance if config.process.integrating else 0.0
+        noise = config.noise
+        a = math.exp(-h / noise.time_constant) if noise.time_constant > 0 else 0.0
+        P[kn.P_NOISE_STD], P[kn.P_NOISE_A] = noise.std, a
+        P[kn.P_NOISE_B] = noise.std * math.sqrt(1.0 - a**2)
+        P[kn.P_QUANT] = noise.quantisation
+        P[kn.P_WALK_B] = config.load.random_walk * math.sqrt(h)
+        P[kn.P_H] = h
+        span = config.valve.range[1] - config.valve.range[0]
+        P[kn.P_SPIKE] = max(10.0 * noise.std, 0.2 * abs(config.process.gain) * span)
+        i = kn.P_MATRICES
+        for block in (disc.phi.reshape(-1), disc.gamma0, disc.gamma1, disc.c):
+            P[i : i + block.size] = block
+            i += block.size
+        self._P = P
+        S = self._S = np.zeros(kn.S_X + 2 * n + m + 1)
+        S[kn.S_SINE_UNTIL] = kn.NO_END
+        S[kn.S_GAIN_FACTOR] = 1.0
+        S[kn.S_FROZEN] = S[kn.S_LAST_Y] = math.nan
+        self.valve = config.valve
+        self._set_valve(config.valve, float(u0))
+        x0 = S[kn.S_XV]
+        w0 = float(kn.flow(S, x0)) - P[kn.P_BALANCE]
+        S[kn.S_X : kn.S_X + n] = disc.steady_state(w0)
+        S[kn.S_X + 2 * n :] = w0
+        # the deviates: noise (row 0, the seed's own sequence) and random walk (row 1)
+        self._stepping = bool(P[kn.P_NOISE_B] or P[kn.P_WALK_B])
         self._rng = np.random.default_rng(config.seed)
-        self._rng_block_state: dict[str, Any] = dict(self._rng.bit_generator.state)
-        self._block: list[float] = self._rng.standard_normal(NOISE_BLOCK).tolist()
-        self._pos = 0
-        self.noise = std * self._normal() if std > 0 else 0.0
-        self._pending = [_Scheduled(e, i) for i, e in enumerate(config.events)]
-        self.spike_size = max(
-            10.0 * std,
-            0.2 * abs(config.process.gain) * (config.valve.range[1] - config.valve.range[0]),
-        )
+        self._walk = _walk_rng(config.seed) if P[kn.P_WALK_B] else None
+        self._D = np.zeros((2, NOISE_BLOCK))
+        self._refill()
+        if noise.std > 0:
+            S[kn.S_NZ] = noise.std * self._D[0, 0]
+            self._pos = 1
+            S[kn.S_POS] = 1
+        self._pending = list(enumerate(config.events))
+        self._observe()
         self._apply_due_events()
 
     # ------------------------------------------------------------------ Plant protocol
@@ -113,25 +139,32 @@ class SimulatedPlant:
 
     @property
     def valve_position(self) -> float:
-        return self.valve.x
+        """The valve position x, %."""
+        return self._x
+
+    @property
+    def noise(self) -> float:
+        """The measurement noise n(k) at the present sample."""
+        return float(self._S[kn.S_NZ])
+
+    @property
+    def load(self) -> float:
+        """The load at the process input, % (steps and the random walk; not the sine)."""
+        return float(self._S[kn.S_LOAD] + self._S[kn.S_WALK])
+
+    @property
+    def sensor_fault(self) -> str | None:
+        """The sensor fault in force, or None."""
+        return kn.FAULTS[int(self._S[kn.S_FAULT])] or None
+
+    def process_output(self) -> float:
+        """y(k) without noise, quantisation or sensor fault."""
+        return float(kn.process_output(self._P, self._S))
 
     def read(self) -> Measurement:
-        y = self.process.output() + self.noise
-        fault = self.sensor_fault
-        if fault is None:
-            self.last_y = y
-            return Measurement(self.k * self.h, y, "good", self.valve.x, None, True)
-        status: SampleStatus = "good"
-        if fault == "frozen":
-            y = self.frozen_y
-        elif fault == "nan":
-            y = math.nan
-        elif fault == "spike":
-            y += self.spike_size
-        elif fault == "offline":
-            y = math.nan
-            status = "bad"
-        return Measurement(self.k * self.h, y, status, self.valve.x, None, True)
+        if self._offline:
+            return Measurement(self.k * self.h, self._y, "bad", self._x, None, True)
+        return Measurement(self.k * self.h, self._y, "good", self._x, None, True)
 
     def write(self, u: float) -> None:
         if not math.isfinite(u):
@@ -139,27 +172,12 @@ class SimulatedPlant:
         self.u = float(u)
 
     def advance(self) -> None:
-        w = self.valve.update(self.u) + self.load
-        if self.sine is not None:
-            amp, period, t0, until = self.sine
-            t = self.k * self.h
-            if until is not None and t >= until:
-                self.sine = None
-            else:
-                w += amp * math.sin(2.0 * math.pi * (t - t0) / period)
-        if self.gain_factor != 1.0:
-            w = self.gain_anchor + self.gain_factor * (w - self.gain_anchor)
-        self.process.update(w)
-        if self.noise_b:
-            pos = self._pos
-            if pos >= NOISE_BLOCK:
+        if self._stepping:
+            if self._pos >= NOISE_BLOCK:
                 self._refill()
-                pos = 0
-            self.noise = self.noise_a * self.noise + self.noise_b * self._block[pos]
-            self._pos = pos + 1
+            self._pos += 1
+        self._y, self._x, self._offline = kn.step(self._P, self._S, self._D, self.u)
         self.k += 1
-        if self.sensor_fault is not None and self.k * self.h >= self.sensor_until - 1e-9:
-            self.sensor_fault = None
         if self._pending:
             self._apply_due_events()
 
@@ -172,24 +190,85 @@ class SimulatedPlant:
         pass
 
     def repair_valve(self) -> None:
-        """Replace the valve by a linear one at the same position."""
-        self.valve_config = ValveConfig(model="linear", range=self.valve_config.range)
-        self.valve = make_valve(self.valve_config, self.valve.x)
+        """Replace the valve by a linear one at the same position.
+
+        The friction goes; the characteristic and the actuator's rate limit stay.
+        """
+        self.valve = ValveConfig(
+            model="linear",
+            range=self.valve.range,
+            characteristic=self.valve.characteristic,
+            rangeability=self.valve.rangeability,
+            rate_limit=self.valve.rate_limit,
+        )
+        self._set_valve(self.valve, self._x)
         self.repairs += 1
+        self._observe()
+
+    # ------------------------------------------------------------------ batch
+
+    def run(
+        self,
+        controller: NDArray[np.float64],
+        commands: NDArray[np.float64],
+        k_end: int,
+        y: NDArray[np.float64],
+        u: NDArray[np.float64],
+        x: NDArray[np.float64],
+    ) -> None:
+        """Samples k … k_end − 1 in the compiled loop, the controller in the array C.
+
+        ``controller`` is laid out as :mod:`loopdoctor.plant.kernel`'s C (the
+        given ``commands[k]`` or the PID); ``y[k]``, ``u[k]``, ``x[k]`` receive
+        the reading, the command and the valve position.  Events are applied
+        between the compiled stretches, exactly as :meth:`advance` applies them.
+        """
+        while self.k < k_end:
+            k1 = min(k_end, self._next_due())
+            if self._stepping:
+                if self._pos >= NOISE_BLOCK:
+                    self._refill()
+                k1 = min(k1, self.k + NOISE_BLOCK - self._pos)
+                self._pos += k1 - self.k
+            kn.run(self._P, self._S, self._D, controller, commands, k1, y, u, x)
+            self.k = k1
+            self.u = float(u[k1 - 1])
+            self._observe()
+            if self._pending:
+                self._apply_due_events()
 
     # ------------------------------------------------------------------ internals
 
-    def _refill(self) -> None:
-        self._rng_block_state = dict(self._rng.bit_generator.state)
-        self._block = self._rng.standard_normal(NOISE_BLOCK).tolist()
-        self._pos = 0
+    def _observe(self) -> None:
+        self._y, self._x, self._offline = kn.observe(self._P, self._S)
 
-    def _normal(self) -> float:
-        if self._pos >= NOISE_BLOCK:
-            self._refill()
-        v = self._block[self._pos]
-        self._pos += 1
-        return v
+    def _refill(self) -> None:
+        self._rng_block_state: dict[str, Any] = dict(self._rng.bit_generator.state)
+        if self._P[kn.P_NOISE_STD] > 0:
+            self._D[0] = self._rng.standard_normal(NOISE_BLOCK)
+        if self._walk is not None:
+            self._walk_block_state: dict[str, Any] | None = dict(self._walk.bit_generator.state)
+            self._D[1] = self._walk.standard_normal(NOISE_BLOCK)
+        else:
+            self._walk_block_state = None
+        self._pos = 0
+        self._S[kn.S_POS] = 0
+
+    def _set_valve(self, v: ValveConfig, at: float) -> None:
+        """A valve at rest at position ``at`` (clipped to its travel)."""
+        S = self._S
+        lo, hi = float(v.range[0]), float(v.range[1])
+        x = lo if at < lo else hi if at > hi else at
+        S[kn.S_VMODEL] = kn.VALVE_MODELS.index(v.model)
+        S[kn.S_VLO], S[kn.S_VHI] = lo, hi
+        S[kn.S_HALF] = v.backlash / 2.0
+        S[kn.S_LAG] = (v.stiction - v.slip_jump) / 2.0
+        S[kn.S_BRK] = (v.stiction + v.slip_jump) / 2.0
+        S[kn.S_CHAR] = kn.CHARACTERISTICS.index(v.characteristic)
+        S[kn.S_RANGEABILITY] = v.rangeability
+        S[kn.S_RSTEP] = v.rate_limit * self.h
+        S[kn.S_XV] = S[kn.S_XF] = S[kn.S_UP] = x
+        S[kn.S_MV] = 0.0
 
     def _due_time(self, e: EventConfig) -> float | None:
         if e.at is not None:
@@ -198,40 +277,60 @@ class SimulatedPlant:
             return None
         return self.installed_at + e.after_installed
 
+    def _next_due(self) -> int:
+        """The first sample after the present one at which a pending event falls due."""
+        best = 2**62
+        for _, e in self._pending:
+            due = self._due_time(e)
+            if due is not None:
+                k = max(self.k + 1, math.floor((due - _TOL) / self.h) - 1)
+                while k * self.h < due - _TOL:
+                    k += 1
+                best = min(best, k)
+        return best
+
     def _apply_due_events(self) -> None:
         if not self._pending:
             return
-        keep: list[_Scheduled] = []
+        keep: list[tuple[int, EventConfig]] = []
+        applied = False
         for item in self._pending:
-            due = self._due_time(item.event)
-            if due is not None and self.t >= due - 1e-9:
-                self._apply(item.event, due)
+            due = self._due_time(item[1])
+            if due is not None and self.t >= due - _TOL:
+                self._apply(item[1], due)
+                applied = True
             else:
                 keep.append(item)
         self._pending = keep
+        if applied:
+            self._observe()
 
     def _apply(self, e: EventConfig, due: float) -> None:
+        S = self._S
         if e.kind == "valve":
             assert e.valve is not None
-            self.valve_config = e.valve
-            self.valve = make_valve(e.valve, self.valve.x)
+            self.valve = e.valve
+            self._set_valve(e.valve, float(S[kn.S_XV]))
         elif e.kind == "load_step":
-            self.load += e.size
+            S[kn.S_LOAD] += e.size
         elif e.kind == "load_sine":
-            until = None
+            until = kn.NO_END
             if e.until is not None:
                 until = e.until if e.at is not None else (self.installed_at or 0.0) + e.until
-            self.sine = (e.amplitude, e.period, due, until)
+            S[kn.S_SINE_ON], S[kn.S_SINE_AMP], S[kn.S_SINE_PERIOD] = 1.0, e.amplitude, e.period
+            S[kn.S_SINE_T0], S[kn.S_SINE_UNTIL] = due, until
         elif e.kind == "gain":
-            w_now = self.valve.x + self.load
-            if self.gain_factor != 1.0:
-                w_now = self.gain_anchor + self.gain_factor * (w_now - self.gain_anchor)
-            self.gain_anchor = w_now
-            self.gain_factor *= e.factor
+            w_now = kn.flow(S, float(S[kn.S_XV])) + S[kn.S_LOAD] + S[kn.S_WALK]
+            gf, ga = S[kn.S_GAIN_FACTOR], S[kn.S_GAIN_ANCHOR]
+            if gf != 1.0:
+                w_now = ga + gf * (w_now - ga)
+            S[kn.S_GAIN_ANCHOR] = w_now
+            S[kn.S_GAIN_FACTOR] = gf * e.factor
         elif e.kind == "sensor":
-            self.sensor_fault = e.fault
-            self.sensor_until = self.t + max(e.duration, self.h * 0.5)
-            self.frozen_y = self.last_y
+            assert e.fault is not None
+            S[kn.S_FAULT] = kn.FAULTS.index(e.fault)
+            S[kn.S_FAULT_UNTIL] = self.t + max(e.duration, self.h * 0.5)
+            S[kn.S_FROZEN] = S[kn.S_LAST_Y]
 
     # ------------------------------------------------------------------ crash recovery
 
@@ -240,66 +339,39 @@ class SimulatedPlant:
         return {
             "k": self.k,
             "u": self.u,
-            "valve_config": _valve_to_dict(self.valve_config),
-            "valve": self.valve.state(),
-            "load": self.load,
-            "sine": list(self.sine) if self.sine is not None else None,
-            "gain_factor": self.gain_factor,
-            "gain_anchor": self.gain_anchor,
-            "process": self.process.state(),
+            "valve_config": {**asdict(self.valve), "range": list(self.valve.range)},
+            "arrays": [v if math.isfinite(v) else None for v in self._S.tolist()],
             "installed_at": self.installed_at,
-            "sensor_fault": self.sensor_fault,
-            "sensor_until": self.sensor_until if math.isfinite(self.sensor_until) else None,
-            "frozen_y": self.frozen_y if math.isfinite(self.frozen_y) else None,
-            "last_y": self.last_y if math.isfinite(self.last_y) else None,
             "repairs": self.repairs,
-            "noise": self.noise,
             "rng_block_state": self._rng_block_state,
+            "walk_block_state": self._walk_block_state,
             "rng_pos": self._pos,
-            "pending": [item.index for item in self._pending],
+            "pending": [i for i, _ in self._pending],
         }
 
     def restore(self, state: dict[str, Any]) -> None:
         """Continue from a :meth:`state` of a plant built from the same config."""
         self.k = int(state["k"])
         self.u = float(state["u"])
-        self.valve_config = ValveConfig(**_valve_from_dict(state["valve_config"]))
-        self.valve = make_valve(self.valve_config, 0.0)
-        self.valve.restore(state["valve"])
-        self.load = float(state["load"])
-        s = state["sine"]
-        self.sine = (float(s[0]), float(s[1]), float(s[2]), s[3]) if s is not None else None
-        self.gain_factor = float(state["gain_factor"])
-        self.gain_anchor = float(state["gain_anchor"])
-        self.process.restore(state["process"])
+        vc = dict(state["valve_config"])
+        self.valve = ValveConfig(**{**vc, "range": (float(vc["range"][0]), float(vc["range"][1]))})
+        values = [math.nan if v is None else float(v) for v in state["arrays"]]
+        if len(values) != self._S.size:
+            raise ValueError("the saved state is not of a plant with this configuration")
+        self._S[:] = values
         self.installed_at = state["installed_at"]
-        self.sensor_fault = state["sensor_fault"]
-        su = state["sensor_until"]
-        self.sensor_until = -math.inf if su is None else float(su)
-        self.frozen_y = math.nan if state["frozen_y"] is None else float(state["frozen_y"])
-        self.last_y = math.nan if state["last_y"] is None else float(state["last_y"])
         self.repairs = int(state["repairs"])
-        self.noise = float(state["noise"])
         self._rng.bit_generator.state = state["rng_block_state"]
-        self._rng_block_state = dict(state["rng_block_state"])
-        self._block = self._rng.standard_normal(NOISE_BLOCK).tolist()
-        self._pos = int(state["rng_pos"])
+        if self._walk is not None and state["walk_block_state"] is not None:
+            self._walk.bit_generator.state = state["walk_block_state"]
+        pos = int(state["rng_pos"])
+        self._refill()
+        self._pos = pos
+        self._S[kn.S_POS] = pos
         wanted = set(state["pending"])
-        self._pending = [_Scheduled(e, i) for i, e in enumerate(self.config.events) if i in wanted]
-
-
-def _valve_to_dict(v: ValveConfig) -> dict[str, Any]:
-    return {
-        "model": v.model,
-        "backlash": v.backlash,
-        "stiction": v.stiction,
-        "slip_jump": v.slip_jump,
-        "range": list(v.range),
-    }
-
-
-def _valve_from_dict(d: dict[str, Any]) -> dict[str, Any]:
-    return {**d, "range": (float(d["range"][0]), float(d["range"][1]))}
+        self._pending = [(i, e) for i, e in enumerate(self.config.events) if i in wanted]
+        self._y, self._x = float(self._S[kn.S_Y]), float(self._S[kn.S_XV])
+        self._offline = 1.0 if self.sensor_fault == "offline" else 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -314,6 +386,13 @@ class OpenLoopRun:
     y: NDArray[np.float64]
     u: NDArray[np.float64]
     valve_position: NDArray[np.float64]
+
+
+def open_loop_controller() -> NDArray[np.float64]:
+    """The kernel's controller array for a given command sequence, unlimited."""
+    C = np.zeros(kn.C_SIZE)
+    C[kn.C_LO], C[kn.C_HI] = -math.inf, math.inf
+    return C
 
 
 def run_open_loop(config: SimulatedPlantConfig, u: Any, u0: float | None = None) -> OpenLoopRun:
@@ -336,16 +415,19 @@ def run_open_loop(config: SimulatedPlantConfig, u: Any, u0: float | None = None)
     >>> round(float(run.y[-1]), 3)
     1.998
     """
-    commands = np.asarray(u, dtype=float).reshape(-1)
+    commands = np.ascontiguousarray(np.asarray(u, dtype=float).reshape(-1))
+    if not np.all(np.isfinite(commands)):
+        raise ValueError("u: the control signal must be finite")
     plant = SimulatedPlant(config, float(commands[0]) if u0 is None else float(u0))
     n = commands.size
-    t = np.empty(n)
-    y = np.empty(n)
-    x = np.empty(n)
-    for k in range(n):
-        m = plant.read()
-        t[k], y[k] = m.t, m.y
-        plant.write(float(commands[k]))
-        plant.advance()
-        x[k] = plant.valve_position
-    return OpenLoopRun(t=t, y=y, u=commands.copy(), valve_position=x)
+    y, x, applied = np.empty(n), np.empty(n), np.empty(n)
+    plant.run(open_loop_controller(), commands, n, y, applied, x)
+    positions = np.empty(n)  # where the valve stands while u[k] is held
+    positions[:-1] = x[1:]
+    positions[-1] = plant.valve_position
+    return OpenLoopRun(
+        t=np.arange(n, dtype=np.float64) * config.sample_time,
+        y=y,
+        u=commands.copy(),
+        valve_position=positions,
+    )

@@ -205,7 +205,7 @@ def _sticky_session(path: Path, manual: int = 300, auto: int = 4000) -> None:
         SimulatedPlantConfig,
         ValveConfig,
     )
-    from loopdoctor.monitor.simloop import run_closed_loop
+    from loopdoctor.runtime.simulate import run_closed_loop
     from loopdoctor.store import SessionStore
 
     plant = SimulatedPlantConfig(

@@ -21,9 +21,10 @@ from loopdoctor.loopfile import (
     SimulatedPlantConfig,
     ValveConfig,
 )
+from loopdoctor.model import ProcessModel
 from loopdoctor.monitor.detector import OscillationDetector, parameters_from_tuning
 from loopdoctor.monitor.offline import detect
-from loopdoctor.monitor.simloop import run_closed_loop, ultimate_point
+from loopdoctor.runtime.simulate import run_closed_loop
 
 PROCESS = ProcessConfig(gain=0.9, delay=10.0, time_constants=(10.0, 10.0, 10.0), bias=14.0)
 PID_KT = PIDParameters(K=0.88, Ti=26.0, Td=6.9, N=10.0)
@@ -42,7 +43,7 @@ def _plant(valve: ValveConfig | None = None, events: tuple[EventConfig, ...] = (
 
 
 def _params():
-    tu = ultimate_point(PROCESS).ultimate_period
+    tu = ProcessModel.from_config(PROCESS).ultimate_point().period
     return parameters_from_tuning(
         sample_time=1.0,
         noise_std=0.22,
@@ -59,10 +60,10 @@ def _error(plant: SimulatedPlantConfig, duration: float) -> np.ndarray:
 
 def test_ultimate_point_of_the_paper_process() -> None:
     # phase: −10ω − 3·atan(10ω) = −π  →  ω_u = 0.0916 rad/s
-    up = ultimate_point(PROCESS)
-    w = 2 * math.pi / up.ultimate_period
+    up = ProcessModel.from_config(PROCESS).ultimate_point()
+    w = 2 * math.pi / up.period
     assert -10 * w - 3 * math.atan(10 * w) == pytest.approx(-math.pi, abs=1e-9)
-    assert up.ultimate_gain == pytest.approx((1 + (10 * w) ** 2) ** 1.5 / 0.9, rel=1e-9)
+    assert up.gain == pytest.approx((1 + (10 * w) ** 2) ** 1.5 / 0.9, rel=1e-9)
 
 
 def test_healthy_valve_24_hours_of_noise_and_load_steps_never_alarms() -> None:
@@ -102,4 +103,6 @@ def test_tripled_process_gain_alarms_near_the_ultimate_period() -> None:
     assert res.alarms
     assert res.alarms[0].time < 1000.0 + 3000.0
     # a loop at its stability limit oscillates near the (new) crossover, within Tu ± 20 %
-    assert res.alarms[0].period == pytest.approx(ultimate_point(PROCESS).ultimate_period, rel=0.2)
+    assert res.alarms[0].period == pytest.approx(
+        ProcessModel.from_config(PROCESS).ultimate_point().period, rel=0.2
+    )

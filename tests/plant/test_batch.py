@@ -1,10 +1,11 @@
-"""The fused kernel against the general path (ScanLoop + SimulatedPlant + RealTimeController).
+"""The batch path against the general path (ScanLoop + SimulatedPlant + RealTimeController).
 
 Each case runs the same loop both ways and asserts the sampled t, y, u, r and
-valve position agree to 1e-9 (the kernel does the same float operations in the
-same order, so in practice they are identical).  The reference here is wired by
-hand from the general classes, independently of ``fastsim`` and of
-``simulate_scan``.
+valve position agree to 1e-9 (both advance the same compiled kernel, the batch
+path with the PID in the kernel, the general path one sample per call with
+RealTimeController's PID, so in practice they are identical).  The reference
+here is wired by hand from the general classes, independently of
+``simulate_batch`` and of ``simulate_scan``.
 """
 
 from __future__ import annotations
@@ -32,10 +33,8 @@ from loopdoctor.loopfile import (
     load_loopfile,
 )
 from loopdoctor.plant.simulated import SimulatedPlant
-from loopdoctor.runtime import fastsim
-from loopdoctor.runtime.fastsim import SimulationResult, noise_sequence, simulate_fast
 from loopdoctor.runtime.scan import ScanLoop, ScanSample
-from loopdoctor.runtime.simulate import simulate, simulate_scan
+from loopdoctor.runtime.simulate import SimulationResult, simulate, simulate_batch, simulate_scan
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "loopdoctor" / "examples"
 
@@ -92,7 +91,7 @@ def _reference(
 
 def _check(config: SimulatedPlantConfig, samples: int, **kw: Any) -> SimulationResult:
     ref = _reference(config, samples, **kw)
-    res = simulate_fast(config, samples, **kw)
+    res = simulate_batch(config, samples, **kw)
     got = np.column_stack([res.t, res.y, res.u, res.r, res.valve_position])
     assert got.shape == ref.shape
     for j, name in enumerate(["t", "y", "u", "r", "valve_position"]):
@@ -251,12 +250,12 @@ def test_events_manual_installed_or_not(name: str) -> None:
 
 
 def test_identical_floats_not_only_close() -> None:
-    # the kernel does DiscreteProcess's, the valve's and the PID's operations in their order
+    # the batch kernel does RealTimeController's and the PID's operations in their order
     events = EVENTS["overlapping"] + EVENTS["gain"] + EVENTS["load_sine"]
     cfg = _plant(tcs=(12.0, 5.0, 3.0, 1.0), delay=6.3, valve=STICTION, events=events)
     kw: dict[str, Any] = {"u0": 40.0, "pid": PID_D, "setpoint": 52.0, "rate_limit": 0.5}
     ref = _reference(cfg, 1000, **kw)
-    res = simulate_fast(cfg, 1000, **kw)
+    res = simulate_batch(cfg, 1000, **kw)
     got = np.column_stack([res.t, res.y, res.u, res.r, res.valve_position])
     assert np.array_equal(got, ref, equal_nan=True)
 
@@ -269,7 +268,7 @@ def test_sensor_fault_before_the_first_sample_holds_u0() -> None:
     # bumpless start at the first good sample: u = u0 + K b (r − y)
     assert res.u[12] == pytest.approx(40.0 + 0.5 * (51.0 - res.y[12]), abs=1e-12)
     with pytest.raises(InputError, match="setpoint"):  # no y to default the setpoint to
-        simulate_fast(cfg, 10, u0=40.0, pid=PI)
+        simulate_batch(cfg, 10, u0=40.0, pid=PI)
 
 
 # ------------------------------------------------------------------ property: any loop
@@ -309,7 +308,7 @@ def _loops(draw: st.DrawFn) -> tuple[SimulatedPlantConfig, dict[str, Any]]:
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(_loops())
-def test_property_fast_equals_general(case: tuple[SimulatedPlantConfig, dict[str, Any]]) -> None:
+def test_property_batch_equals_general(case: tuple[SimulatedPlantConfig, dict[str, Any]]) -> None:
     cfg, kw = case
     _check(cfg, 400, **kw)
 
@@ -317,39 +316,39 @@ def test_property_fast_equals_general(case: tuple[SimulatedPlantConfig, dict[str
 # ------------------------------------------------------------------ analytic truth, API
 
 
+def _noise_sequence(cfg: SimulatedPlantConfig, samples: int) -> np.ndarray:
+    plant = SimulatedPlant(cfg, u0=40.0)
+    out = np.empty(samples)
+    for k in range(samples):
+        out[k] = plant.noise
+        plant.write(43.0)
+        plant.advance()
+    return out
+
+
 def test_noise_sequence_std_and_correlation() -> None:
     cfg = _plant(noise=NoiseConfig(std=0.5, time_constant=10.0))
-    n = noise_sequence(cfg, 60000)
+    n = _noise_sequence(cfg, 60000)
     assert np.std(n) == pytest.approx(0.5, rel=0.05)
     # the exact sampling of a first-order filter: lag-1 correlation e^{−h/Tf}
     assert np.corrcoef(n[:-1], n[1:])[0, 1] == pytest.approx(math.exp(-0.1), abs=0.01)
     # it is the noise of the simulated plant: y − the noise-free y
-    quiet = simulate_fast(replace(cfg, noise=NoiseConfig()), 500, u0=40.0, manual=43.0)
-    noisy = simulate_fast(cfg, 500, u0=40.0, manual=43.0)
+    quiet = simulate_batch(replace(cfg, noise=NoiseConfig()), 500, u0=40.0, manual=43.0)
+    noisy = simulate_batch(cfg, 500, u0=40.0, manual=43.0)
     assert_allclose(noisy.y - quiet.y, n[:500], atol=1e-12)
 
 
 def test_closed_loop_truths() -> None:
     # integral action: mean y at the setpoint, mean u at the static inverse (r − bias)/Kp
     cfg = _plant(valve=BACKLASH)
-    res = simulate_fast(cfg, 6000, u0=40.0, pid=PI, setpoint=52.0)
+    res = simulate_batch(cfg, 6000, u0=40.0, pid=PI, setpoint=52.0)
     assert np.mean(res.y[-3000:]) == pytest.approx(52.0, abs=0.1)
     assert np.mean(res.valve_position[-3000:]) == pytest.approx((52.0 - 14.0) / 0.9, abs=0.3)
     # open loop, no noise: the static gain
-    res = simulate_fast(_plant(noise=NoiseConfig()), 800, u0=40.0, manual=45.0)
+    res = simulate_batch(_plant(noise=NoiseConfig()), 800, u0=40.0, manual=45.0)
     assert res.y[0] == pytest.approx(14.0 + 0.9 * 40.0)
     assert res.y[-1] == pytest.approx(14.0 + 0.9 * 45.0, abs=1e-6)
     assert np.all(res.y[:11] == res.y[0])  # 10 s delay: y(10) still sees u0
-
-
-def test_kernels_cached_by_structure() -> None:
-    cfg = _plant(valve=STICTION)
-    simulate_fast(cfg, 100, u0=40.0, pid=PI, setpoint=52.0)
-    before = fastsim._kernel.cache_info().currsize
-    # other numbers, same structure: no new kernel
-    other = replace(cfg, seed=9, process=replace(cfg.process, time_constants=(5.0, 7.0, 20.0)))
-    simulate_fast(other, 100, u0=55.0, pid=PIDParameters(K=0.3, Ti=9.0), setpoint=62.0)
-    assert fastsim._kernel.cache_info().currsize == before
 
 
 @pytest.mark.parametrize(
@@ -366,7 +365,7 @@ def test_kernels_cached_by_structure() -> None:
 def test_bad_input(kw: dict[str, Any], needle: str) -> None:
     args: dict[str, Any] = {"samples": 10, "u0": 40.0, **kw}
     samples = args.pop("samples")
-    for run in (simulate_fast, simulate_scan):
+    for run in (simulate_batch, simulate_scan):
         with pytest.raises(InputError, match=needle):
             run(_plant(), samples, **args)
 

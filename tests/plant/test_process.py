@@ -10,17 +10,13 @@ from numpy.testing import assert_allclose
 from scipy import signal
 
 from loopdoctor.loopfile import ProcessConfig, SimulatedPlantConfig
-from loopdoctor.plant.process import DiscreteProcess
 from loopdoctor.plant.simulated import run_open_loop
 
 
 def _step(process: ProcessConfig, h: float, n: int, size: float = 1.0) -> np.ndarray:
-    p = DiscreteProcess(process, h, w0=0.0)
-    ys = []
-    for _ in range(n):
-        ys.append(p.output())
-        p.update(size)
-    return np.array(ys)
+    """y(k) of the simulator after a step from rest at 0 to ``size`` at k = 0."""
+    cfg = SimulatedPlantConfig(sample_time=h, process=process)
+    return run_open_loop(cfg, np.full(n, size), u0=0.0).y
 
 
 def test_paper_process_step_is_exact() -> None:
@@ -58,10 +54,9 @@ def test_zero_and_num_den_forms_agree_with_scipy() -> None:
 
 def test_steady_state_start_and_bias() -> None:
     proc = ProcessConfig(gain=0.9, delay=10.0, time_constants=(10.0, 10.0, 10.0), bias=14.0)
-    p = DiscreteProcess(proc, 1.0, w0=40.0)
-    for _ in range(50):
-        assert math.isclose(p.output(), 14.0 + 0.9 * 40.0, abs_tol=1e-9)
-        p.update(40.0)
+    y = run_open_loop(SimulatedPlantConfig(1.0, proc), np.full(50, 40.0)).y
+    for v in y:
+        assert math.isclose(v, 14.0 + 0.9 * 40.0, abs_tol=1e-9)
 
 
 def test_plant_starts_stationary_without_noise() -> None:
