@@ -1,31 +1,25 @@
-"""The closed-loop setpoint step (the paper's step 6.iii): static gain, overshoot, settling.
+"""The closed-loop setpoint step (the paper's step 6.iii): the static gain.
 
-With the temporary Ziegler–Nichols PID in the loop the setpoint is stepped;
-between the stationary levels before and after, Kp = Δy/Δu (Åström & Hägglund,
-*PID Controllers*, 1995, §2.7 — the static gain needed with the ultimate point by
-the kappa-tau rules).  In closed loop u carries the controller's answer to the
-noise, so its levels have their own uncertainty, estimated from u itself.
+With the temporary Ziegler–Nichols PI controller in the loop the setpoint is
+stepped; between the stationary levels before and after, Kp = Δy/Δu
+(Åström & Hägglund, *PID Controllers*, 1995, §2.7 — the static gain the
+kappa-tau rules need with the ultimate point).  In closed loop u carries the
+controller's answer to the noise, so its levels have their own uncertainty,
+estimated from u itself.  :func:`combine_static_gains` weighs this gain with
+the open-loop step test's.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from loopdoctor.analysis._validate import (
-    AnalysisInputError,
-    as_series,
-    check_nonnegative,
-    check_time,
-)
-from loopdoctor.analysis.noise import check_stationarity, mean_uncertainty
+from loopdoctor.analysis.closed_loop import stationary_level
 
-__all__ = ["SetpointStepResult", "analyse_setpoint_step"]
+__all__ = ["SetpointStepResult", "analyse_setpoint_step", "combine_static_gains"]
 
 FloatArray = NDArray[np.float64]
 
@@ -37,140 +31,129 @@ class SetpointStepResult:
     Attributes
     ----------
     static_gain, static_gain_uncertainty
-        Δy/Δu between the stationary levels, units of y per %, and its standard error.
-    delta_y, delta_u, delta_r
-        Changes of the levels of y and u, and of the setpoint.
+        Δy/Δu between the stationary levels, units of y per %, and its standard
+        error (NaN and infinity when u did not move).
+    setpoint_change
+        Δr, units of y.
+    delta_y, delta_u
+        Changes of the levels of y (units of y) and u (%).
     overshoot
-        (peak beyond the final level)/|Δy|, a fraction (0 when none).
-    settling_time
-        From the step until y stays within max(5 % of |Δy|, 4 σ) of its final
-        level, s.
-    rise_time
-        From 10 % to 90 % of Δy, s (NaN when not reached).
-    settled
-        True when y was stationary over the final averaging window.
-    step_time
-        When the setpoint changed, s.
+        (peak of y − its level before)/|Δr| − 1, a fraction ≥ 0 (None when Δr = 0).
     """
 
     static_gain: float
     static_gain_uncertainty: float
+    setpoint_change: float
     delta_y: float
     delta_u: float
-    delta_r: float
-    overshoot: float
-    settling_time: float
-    rise_time: float
-    settled: bool
-    step_time: float
-
-
-def _lag1(x: FloatArray) -> float:
-    x = x - np.mean(x)
-    den = float(np.dot(x, x))
-    if den <= 0 or x.size < 3:
-        return 0.0
-    return min(max(float(np.dot(x[1:], x[:-1])) / den, 0.0), 0.999)
-
-
-def _level(x: FloatArray) -> tuple[float, float]:
-    """Mean and its standard error from the series' own spread and correlation."""
-    return float(np.mean(x)), mean_uncertainty(float(np.std(x)), _lag1(x), x.size)
+    overshoot: float | None
 
 
 def analyse_setpoint_step(
-    t: Sequence[float] | NDArray[Any],
-    y: Sequence[float] | NDArray[Any],
-    u: Sequence[float] | NDArray[Any],
-    r: Sequence[float] | NDArray[Any],
+    y: FloatArray,
+    u: FloatArray,
+    r: FloatArray,
+    sample_time: float,
     *,
-    noise_std: float,
-    noise_time_constant: float = 0.0,
-    time_scale: float | None = None,
+    step_index: int,
+    window: float,
+    allowed_deviation_y: float,
 ) -> SetpointStepResult:
-    """Analyse a closed-loop setpoint step recorded from a stationary start.
+    """The static gain from a closed-loop setpoint step recorded from a settled start.
+
+    The levels of y and u are the means over up to ``window`` seconds before the
+    step and over the newest ``window`` seconds (at most half the record after
+    the step).  With integral action y settles exactly at r: when the measured Δy
+    agrees with Δr within three standard errors of the noise (plus 0.3 % of the
+    allowed deviation) Δr is taken as the exact Δy.
 
     Parameters
     ----------
-    t, y, u, r
-        The record (s, units of y, %, units of y); r steps once.
-    noise_std, noise_time_constant
-        The measurement noise.
-    time_scale
-        The closed loop's time scale for the stationarity check, s; default a
-        tenth of the record after the step.
+    y, u, r
+        The record (units of y, %, units of y), settled in closed loop before
+        ``step_index`` and at its end.
+    sample_time
+        h, s.
+    step_index
+        The first sample with the new setpoint.
+    window
+        The averaging window, s (two closed-loop time scales; at least 20 samples).
+    allowed_deviation_y
+        The loop file's allowed deviation of y (units of y).
 
     Returns
     -------
     SetpointStepResult
     """
-    ta = as_series("t", t, min_length=10)
-    h = float(ta[1] - ta[0])
-    check_time(ta, h)
-    ya = as_series("y", y, length=ta.size)
-    ua = as_series("u", u, length=ta.size)
-    ra = as_series("r", r, length=ta.size)
-    sigma = check_nonnegative("noise_std", noise_std)
-    tau = check_nonnegative("noise_time_constant", noise_time_constant)
-    moves = np.flatnonzero(np.diff(ra) != 0)
-    if moves.size != 1:
-        raise AnalysisInputError("r", ra, f"must step exactly once (it changes {moves.size} times)")
-    ks = int(moves[0]) + 1
-    if ks < 3 or ta.size - ks < 10:
-        raise AnalysisInputError("r", ra, "needs 3 samples before its step and 10 after")
-    dr = float(ra[ks] - ra[ks - 1])
-    y_b, y_b_unc = float(np.mean(ya[:ks])), 0.0
-    phi = math.exp(-h / tau) if tau > 0 else 0.0
-    y_b_unc = mean_uncertainty(sigma, phi, ks)
-    u_b, u_b_unc = _level(ua[:ks])
-    post = ya[ks:]
-    # provisional final level from the last quarter; then the settling time
-    y_end = float(np.mean(post[-max(post.size // 4, 3) :]))
-    dy0 = y_end - y_b
-    band = max(0.05 * abs(dy0), 4.0 * sigma)
-    outside = np.flatnonzero(np.abs(post - y_end) > band)
-    k_set = int(outside[-1]) + 1 if outside.size else 0
-    settling = k_set * h
-    start = min(k_set, post.size - max(post.size // 5, 5))
-    y_a = float(np.mean(post[start:]))
-    y_a_unc = mean_uncertainty(sigma, phi, post.size - start)
-    u_a, u_a_unc = _level(ua[ks + start :])
-    dy, du = y_a - y_b, u_a - u_b
-    if du == 0:
-        raise AnalysisInputError("u", ua, "did not change: no static gain")
-    g = dy / du
-    g_unc = abs(g) * math.hypot(
-        math.hypot(y_a_unc, y_b_unc) / max(abs(dy), 1e-300),
-        math.hypot(u_a_unc, u_b_unc) / abs(du),
+    h = sample_time
+    i = step_index
+    n = max(20, round(window / h))
+    n_before = min(n, i)
+    n_after = min(n, (len(y) - i) // 2)
+    yb = stationary_level(y[i - n_before : i], h)
+    ub = stationary_level(u[i - n_before : i], h)
+    ya = stationary_level(y[-n_after:], h)
+    ua = stationary_level(u[-n_after:], h)
+    dy, du = ya.mean - yb.mean, ua.mean - ub.mean
+    yb_e, ya_e = yb.std_error, ya.std_error
+    dr = float(r[-1] - r[max(0, i - 1)])
+    # (the noise model's errors only: a y still creeping towards r does not agree)
+    yb_n = stationary_level(y[i - n_before : i], h, ringing=False).std_error
+    ya_n = stationary_level(y[-n_after:], h, ringing=False).std_error
+    if abs(dy - dr) <= 3.0 * math.hypot(yb_n, ya_n) + 0.003 * allowed_deviation_y:
+        dy, yb_e, ya_e = dr, 0.0, 0.0
+    gain = dy / du if du != 0 else math.nan
+    gain_unc = (
+        abs(gain)
+        * math.hypot(
+            math.hypot(yb_e, ya_e) / abs(dy),
+            math.hypot(ub.std_error, ua.std_error) / abs(du),
+        )
+        if du != 0 and dy != 0
+        else math.inf
     )
-    sgn = 1.0 if dy >= 0 else -1.0
-    over = max(float(np.max(sgn * (post - y_a))), 0.0) / max(abs(dy), 1e-300)
-    rel = sgn * (post - y_b) / max(abs(dy), 1e-300)
-    k10 = np.flatnonzero(rel >= 0.1)
-    k90 = np.flatnonzero(rel >= 0.9)
-    rise = float((k90[0] - k10[0]) * h) if k10.size and k90.size else math.nan
-    window = post[start:]
-    scale = time_scale if time_scale is not None else max(0.1 * post.size * h, h)
-    settled = False
-    if window.size >= 5:
-        settled = check_stationarity(
-            window,
-            h,
-            sigma,
-            scale,
-            noise_time_constant=tau,
-            tolerance=max(sigma, 0.01 * abs(dy), 1e-12),
-            window=window.size * h,
-        ).stationary
+    overshoot = None
+    if dr != 0:
+        post = y[i:] - yb.mean
+        overshoot = max(0.0, float(np.nanmax(post * math.copysign(1.0, dr))) / abs(dr) - 1.0)
     return SetpointStepResult(
-        static_gain=g,
-        static_gain_uncertainty=g_unc,
+        static_gain=gain,
+        static_gain_uncertainty=gain_unc,
+        setpoint_change=dr,
         delta_y=dy,
         delta_u=du,
-        delta_r=dr,
-        overshoot=over,
-        settling_time=settling,
-        rise_time=rise,
-        settled=settled,
-        step_time=float(ta[ks]),
+        overshoot=overshoot,
     )
+
+
+def combine_static_gains(
+    step_test: tuple[float, float] | None, setpoint_step: tuple[float, float] | None
+) -> float | None:
+    """The static gain from the open-loop steps and the setpoint step, by inverse variance.
+
+    Parameters
+    ----------
+    step_test, setpoint_step
+        (gain, standard error) of each measurement, units of y per %, or None; a
+        measurement whose error is not positive and finite is left out.
+
+    Returns
+    -------
+    float or None
+        The inverse-variance mean; the step test's gain alone when the two
+        disagree by more than three combined standard errors (the direct,
+        open-loop measurement is trusted); None when neither is usable.
+    """
+    parts = [
+        (float(g), float(e))
+        for g, e in (p for p in (step_test, setpoint_step) if p is not None)
+        if e > 0 and math.isfinite(e)
+    ]
+    if not parts:
+        return None
+    if len(parts) == 2:
+        (g1, e1), (g2, e2) = parts
+        if abs(g1 - g2) > 3.0 * math.hypot(e1, e2):
+            return g1
+    w = [1.0 / e**2 for _, e in parts]
+    return sum(g * wi for (g, _), wi in zip(parts, w, strict=True)) / sum(w)

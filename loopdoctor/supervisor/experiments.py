@@ -15,9 +15,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from loopdoctor.analysis.closed_loop import closed_loop_settled as settled_in_closed_loop
+from loopdoctor.analysis.closed_loop import closed_loop_time as closed_loop_time_of
 from loopdoctor.analysis.fit import Experiment, fit_model
 from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.noise import check_stationarity, estimate_noise, stationarity_window
+from loopdoctor.analysis.oscillation import oscillation_persists as manual_check
 from loopdoctor.analysis.ramp import PROBE_COUNT, RampDesign, analyse_ramp, design_ramp
 from loopdoctor.analysis.relay import (
     adapt_relay_amplitude,
@@ -26,6 +29,7 @@ from loopdoctor.analysis.relay import (
     relay_hysteresis,
     relay_target_amplitude,
 )
+from loopdoctor.analysis.setpoint import analyse_setpoint_step, combine_static_gains
 from loopdoctor.analysis.step import (
     advise_step_size,
     analyse_step,
@@ -608,109 +612,53 @@ def setpoint_step_size(data: LoopData) -> float:
 
 
 def closed_loop_time(data: LoopData) -> float:
-    """The time scale of the loop closed by the temporary PID, s.
-
-    The open loop's time scale, or the ultimate period where that is longer: a
-    Ziegler–Nichols loop rings near Tu, and its levels are only stationary
-    averaged over whole periods.
-    """
-    tu = (data.results.get("relay") or {}).get("ultimate_period")
-    return max(data.time_scale, float(tu) if tu else 0.0)
+    """The time scale of the loop closed by the temporary PI controller, s."""
+    return closed_loop_time_of(
+        data.time_scale, (data.results.get("relay") or {}).get("ultimate_period")
+    )
 
 
 def closed_loop_settled(data: LoopData, k_from: int, min_time: float) -> bool:
-    """In automatic: y has reached r (the integral action's steady state) and u is at rest.
+    """In automatic since ``k_from`` (at least ``min_time`` s): y at r and u at rest.
 
-    Over the newest two closed-loop time scales (:func:`closed_loop_time`) since
-    ``k_from`` (after at least ``min_time``): the mean control error is within
-    three standard errors of zero (coloured noise allowed) plus 0.3 % of the
-    allowed deviation (1 % of the setpoint step), u does not drift by more than
-    its own noise resolves, and the means of u over the window's two halves
-    agree within 2 % of u's allowed deviation (no ringing left).
+    Over the newest two closed-loop time scales (``analysis.closed_loop``).
     """
     elapsed = data.t - data.history.t[data.index(k_from)]
     if elapsed < min_time:
         return False
     _, y, u, r = data.window(k_from)
-    n = min(y.size, max(20, round(2.0 * closed_loop_time(data) / data.h)))
-    un = u[-n:]
-    un = un[np.isfinite(un)]
-    half = un.size // 2
-    if half >= 5 and abs(float(np.mean(un[:half]) - np.mean(un[half:]))) > max(
-        0.02 * data.setup.allowed_deviation_u, 3.0 * _level(un, data)[1]
-    ):
-        return False
-    e = (r - y)[-n:]
-    e = e[np.isfinite(e)]
-    if e.size < 10:
-        return False
-    est = estimate_noise(e, data.h)
-    if abs(float(np.mean(e))) > 3.0 * est.mean_std(e.size) + 0.003 * data.setup.allowed_deviation_y:
-        return False
-    ue = estimate_noise(u[-n:], data.h)
-    drift = abs(ue.drift_rate) * data.time_scale
-    return bool(
-        drift
-        <= max(
-            3.0 * ue.drift_rate_uncertainty * data.time_scale, 0.02 * data.setup.allowed_deviation_u
-        )
+    s = data.setup
+    return settled_in_closed_loop(
+        y,
+        u,
+        r,
+        data.h,
+        window=2.0 * closed_loop_time(data),
+        time_scale=data.time_scale,
+        allowed_deviation_y=s.allowed_deviation_y,
+        allowed_deviation_u=s.allowed_deviation_u,
     )
-
-
-def _level(x: np.ndarray, data: LoopData, *, ringing: bool = True) -> tuple[float, float]:
-    """Mean and its standard error of a stationary stretch.
-
-    The error of the noise model (coloured noise allowed), or with ``ringing``
-    half the difference of the two halves' means where that is larger: a slow
-    ringing or creep the noise model does not describe shows there.
-    """
-    x = x[np.isfinite(x)]
-    est = estimate_noise(x, data.h)
-    se = est.mean_std(x.size)
-    half = x.size // 2
-    if ringing and half >= 5:
-        se = max(se, 0.5 * abs(float(np.mean(x[:half]) - np.mean(x[-half:]))))
-    return float(np.mean(x)), se
 
 
 def setpoint_step_result(data: LoopData, k_from: int, k_step: int) -> dict[str, Any]:
     """Static gain Δy/Δu between the stationary closed-loop levels before and after Δr."""
     _t, y, u, r = data.window(k_from)
-    i = data.index(k_step) - data.index(k_from)
-    n = max(20, round(2.0 * closed_loop_time(data) / data.h))
-    n_before = min(n, i)
-    n_after = min(n, (len(y) - i) // 2)
-    yb, yb_e = _level(y[i - n_before : i], data)
-    ub, ub_e = _level(u[i - n_before : i], data)
-    ya, ya_e = _level(y[-n_after:], data)
-    ua, ua_e = _level(u[-n_after:], data)
-    dy, du = ya - yb, ua - ub
-    # with integral action y settles exactly at r: the setpoint change is the exact Δy
-    # when the measured one agrees with it within its noise
-    dr_now = float(r[-1] - r[max(0, i - 1)])
-    # (the noise model's errors only: a y still creeping towards r does not agree)
-    yb_n = _level(y[i - n_before : i], data, ringing=False)[1]
-    ya_n = _level(y[-n_after:], data, ringing=False)[1]
-    if abs(dy - dr_now) <= 3.0 * math.hypot(yb_n, ya_n) + 0.003 * data.setup.allowed_deviation_y:
-        dy, yb_e, ya_e = dr_now, 0.0, 0.0
-    gain = dy / du if du != 0 else math.nan
-    gain_unc = (
-        abs(gain) * math.hypot(math.hypot(yb_e, ya_e) / abs(dy), math.hypot(ub_e, ua_e) / abs(du))
-        if du != 0 and dy != 0
-        else math.inf
+    res = analyse_setpoint_step(
+        y,
+        u,
+        r,
+        data.h,
+        step_index=data.index(k_step) - data.index(k_from),
+        window=2.0 * closed_loop_time(data),
+        allowed_deviation_y=data.setup.allowed_deviation_y,
     )
-    post = y[i:] - yb
-    dr = float(r[-1] - r[max(0, i - 1)])
-    overshoot = None
-    if dr != 0:
-        overshoot = max(0.0, float(np.nanmax(post * math.copysign(1.0, dr))) / abs(dr) - 1.0)
     return {
-        "static_gain": _round(gain),
-        "static_gain_uncertainty": _round(gain_unc),
-        "setpoint_change": _round(dr),
-        "delta_y": _round(dy),
-        "delta_u": _round(du),
-        "overshoot": _round(overshoot),
+        "static_gain": _round(res.static_gain),
+        "static_gain_uncertainty": _round(res.static_gain_uncertainty),
+        "setpoint_change": _round(res.setpoint_change),
+        "delta_y": _round(res.delta_y),
+        "delta_u": _round(res.delta_u),
+        "overshoot": _round(res.overshoot),
     }
 
 
@@ -722,19 +670,13 @@ def combined_gain(data: LoopData) -> float:
         # retuning in supervision: the installation's steps may be out of date (the
         # process changed); the new setpoint step is the measurement of now
         return float(sp["static_gain"])
-    parts: list[tuple[float, float]] = []
-    for src in (st, sp):
+
+    def part(src: dict[str, Any]) -> tuple[float, float] | None:
         g, e = src.get("static_gain"), src.get("static_gain_uncertainty")
-        if g is not None and e is not None and e > 0 and math.isfinite(e):
-            parts.append((float(g), float(e)))
-    if not parts:
-        return data.gain
-    if len(parts) == 2:
-        (g1, e1), (g2, e2) = parts
-        if abs(g1 - g2) > 3.0 * math.hypot(e1, e2):
-            return g1  # they disagree: trust the direct, open-loop measurement
-    w = [1.0 / e**2 for _, e in parts]
-    return sum(g * wi for (g, _), wi in zip(parts, w, strict=True)) / sum(w)
+        return None if g is None or e is None else (float(g), float(e))
+
+    gain = combine_static_gains(part(st), part(sp))
+    return data.gain if gain is None else gain
 
 
 # ----------------------------------------------------------------------------- model fit
@@ -832,37 +774,23 @@ def params_from_dict(d: dict[str, Any]) -> PIDParameters:
 def oscillation_persists(
     data: LoopData, k_from: int, period: float, amplitude: float
 ) -> dict[str, Any]:
-    """Does the oscillation go on with the loop in manual?
-
-    Hägglund's test on the manual window, after the loop's own transient (one
-    time scale or half a period) has passed: the half periods of y around its
-    mean whose IAE exceeds 2a/ω, with ω = 2π/period and a a third of the
-    amplitude seen in automatic (at least three noise deviations).  Three or
-    more such half periods: the oscillation persists (an external cause).
-    """
+    """Does the oscillation go on with the loop in manual since ``k_from``?
+    (``analysis.oscillation``)"""
     _, y, _, _ = data.window(k_from)
-    y = y[np.isfinite(y)]
-    skip = round(min(max(data.time_scale, 0.5 * period), 0.4 * period * 4) / data.h)
-    seg = y[min(skip, max(y.size - 10, 0)) :]
-    n = seg.size
-    if n < 10:
+    res = manual_check(
+        y,
+        data.h,
+        period=period,
+        amplitude=amplitude,
+        time_scale=data.time_scale,
+        noise_std=data.noise,
+    )
+    if res.iae_limit is None:
         return {"persists": False, "loaded_half_periods": 0, "amplitude": 0.0}
-    tc = np.arange(n) - 0.5 * (n - 1)
-    e = seg - np.mean(seg) - tc * (np.dot(tc, seg - np.mean(seg)) / np.dot(tc, tc))
-    omega = 2.0 * math.pi / max(period, 2.0 * data.h)
-    a = max(amplitude / 3.0, 3.0 * data.noise)
-    limit = 2.0 * a / omega
-    sign = np.sign(e)
-    sign[sign == 0] = 1
-    cuts = np.flatnonzero(np.diff(sign) != 0) + 1
-    edges = np.r_[0, cuts, n]
-    iae = np.add.reduceat(np.abs(e), edges[:-1]) * data.h
-    loaded = int(np.sum(iae[1:-1] > limit)) if iae.size > 2 else 0
-    amp = float(math.sqrt(2.0) * np.std(e))
     return {
-        "persists": loaded >= 3,
-        "loaded_half_periods": loaded,
-        "amplitude": _round(amp),
-        "amplitude_before": _round(amplitude),
-        "iae_limit": _round(limit),
+        "persists": res.persists,
+        "loaded_half_periods": res.loaded_half_periods,
+        "amplitude": _round(res.amplitude),
+        "amplitude_before": _round(res.amplitude_before),
+        "iae_limit": _round(res.iae_limit),
     }

@@ -1,61 +1,16 @@
-"""Setpoint-step analysis and the safety-net detectors on simulated loops."""
+"""The safety-net detectors on simulated loops (the setpoint step: test_setpoint.py)."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
-import pytest
 
 from loopdoctor.analysis.detectors import LoadDisturbanceDetector, SensorFaultDetector
 from loopdoctor.analysis.lti import LinearModel
-from loopdoctor.analysis.setpoint import analyse_setpoint_step
 from loopdoctor.loopfile import EventConfig
 from loopdoctor.plant.simulated import SimulatedPlant
 from tests.analysis.signals import open_loop, plant, step_sequence
-
-
-def closed_loop_step(
-    gain: float, sigma: float, seed: int, h: float = 1.0
-) -> tuple[np.ndarray, ...]:
-    """PI control of the paper's process (Ziegler–Nichols-like, softened); r steps by 2."""
-    cfg = plant(gain, 10.0, (10.0,) * 3, h, noise_std=sigma, noise_time_constant=10.0, seed=seed)
-    p = SimulatedPlant(cfg, 40.0)
-    y0 = gain * 40.0
-    Kc, Ti = 0.45 * 2.772 * 0.6 * math.copysign(1, gain) / abs(gain / 0.9), 68.57 / 1.2 * 1.5
-    n = round(1500 / h)
-    t, y, u, r = (np.empty(n) for _ in range(4))
-    integral = 40.0
-    for k in range(n):
-        m = p.read()
-        t[k], y[k] = m.t, m.y
-        r[k] = y0 + (2.0 if m.t >= 300 else 0.0)
-        e = r[k] - y[k]
-        integral += Kc * h / Ti * e
-        u[k] = integral + Kc * e
-        p.write(float(u[k]))
-        p.advance()
-    return t, y, u, r
-
-
-@pytest.mark.parametrize(("gain", "sigma"), [(0.9, 0.0), (0.9, 0.05), (-1.5, 0.05)])
-def test_setpoint_static_gain(gain: float, sigma: float) -> None:
-    t, y, u, r = closed_loop_step(gain, sigma, seed=4)
-    res = analyse_setpoint_step(t, y, u, r, noise_std=sigma, noise_time_constant=10.0)
-    assert res.delta_r == pytest.approx(2.0)
-    assert res.static_gain == pytest.approx(gain, rel=0.03)
-    if sigma > 0:
-        assert abs(res.static_gain - gain) < 4 * res.static_gain_uncertainty + 0.01 * abs(gain)
-    assert res.delta_y == pytest.approx(2.0, rel=0.05)
-    assert 0.0 <= res.overshoot < 0.6
-    assert 0 < res.rise_time < res.settling_time < 1200
-    assert res.settled
-
-
-def test_setpoint_needs_one_step() -> None:
-    t = np.arange(100.0)
-    with pytest.raises(Exception, match="'r'"):
-        analyse_setpoint_step(t, t, t, np.zeros(100), noise_std=0.1)
 
 
 # ----------------------------------------------------------------------------- sensor faults
