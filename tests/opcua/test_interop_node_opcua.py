@@ -15,6 +15,8 @@ import json
 import os
 import shutil
 import subprocess
+import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +26,7 @@ from cryptography.hazmat.primitives.serialization import Encoding
 from loopdoctor.loopfile import LoopFile
 from loopdoctor.plant.certs import load_certificate, make_certificate
 from loopdoctor.plant.opcua_server import BackgroundPlantServer
-from tests.opcua.helpers import PASSWORD, start_server
+from tests.opcua.helpers import PASSWORD, free_port, start_server
 
 INTEROP = Path(__file__).parents[1] / "interop"
 NODE = shutil.which("node")
@@ -101,3 +103,140 @@ def test_node_opcua_gets_no_session_with_security_none(server: Any) -> None:
     answer = _node_client(srv, root, "none", 12.5)
     assert answer["stage"] == "session" and "error" in answer, answer
     assert srv.server.op == before
+
+
+# ---------------------------------------------------------------- a node-opcua plant
+
+#: The node-opcua server's process: 1.5 e^{-3s}/(1 + 10s), sampled at h = 1 s.
+PROCESS = {
+    "gain": 1.5,
+    "time_constant": 10.0,
+    "dead_time": 3.0,
+    "bias": 10.0,
+    "noise_std": 0.05,
+    "u0": 50.0,
+    "seed": 3,
+}
+#: Wall-clock pacing: 100 ms a sample (node-opcua publishes at most every 50 ms).
+SPEED = 10.0
+NODE_PASSWORD = "node-plant-password-for-tests"
+
+
+@pytest.fixture(scope="module")
+def node_plant(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """A node-opcua server simulating a first-order loop; yields (loop-file text, root)."""
+    root = tmp_path_factory.mktemp("node-plant")
+    server_uri = "urn:loopdoctor:interop:node-opcua-server"
+    make_certificate(
+        root / "srv.der",
+        root / "srv-key.pem",
+        common_name="node-opcua plant",
+        uri=server_uri,
+        role="server",
+        hostnames=("127.0.0.1", "localhost"),
+    )
+    (root / "srv.pem").write_bytes(load_certificate(root / "srv.der").public_bytes(Encoding.PEM))
+    make_certificate(
+        root / "cli.der",
+        root / "cli-key.pem",
+        common_name="loopdoctor client",
+        uri="urn:loopdoctor:client",
+        role="client",
+    )
+    port = free_port()
+    config = {
+        "port": port,
+        "pki": str(root / "server-pki"),
+        "application_uri": server_uri,
+        "cert": str(root / "srv.pem"),
+        "key": str(root / "srv-key.pem"),
+        "trusted": [str(root / "cli.der")],
+        "user": "engineer",
+        "password": NODE_PASSWORD,
+        "sample_time": 1.0,
+        "speed": SPEED,
+        "process": PROCESS,
+    }
+    (root / "server.json").write_text(json.dumps(config))
+    assert NODE is not None
+    proc = subprocess.Popen(
+        [NODE, str(INTEROP / "server.js"), str(root / "server.json")],
+        cwd=INTEROP,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    lines: list[str] = []
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        lines.append(line)
+        if line.startswith("ready"):
+            break
+    else:
+        raise AssertionError("the node-opcua server did not start:\n" + "".join(lines))
+    threading.Thread(target=lambda: [None for _ in proc.stdout or ()], daemon=True).start()
+    security = f"Basic256Sha256,SignAndEncrypt,{root / 'cli.der'},{root / 'cli-key.pem'}"
+    loop = f"""[plant]
+type = "opcua"
+endpoint = "opc.tcp://127.0.0.1:{port}"
+sample_time = 1.0
+pv = "ns=1;s=Loop1.PV"
+op = "ns=1;s=Loop1.OP"
+security = "{security},{root / "srv.der"}"
+username = "engineer"
+password_env = "LOOPDOCTOR_TEST_NODE_PASSWORD"
+speed = {SPEED}
+timeout = 4.0
+
+[setup]
+operating_point_u = 50.0
+allowed_deviation_y = 8.0
+allowed_deviation_u = 10.0
+estimated_gain = 1.0
+estimated_delay = 6.0
+estimated_time_constant = 15.0
+output_limits = [0.0, 100.0]
+"""
+    try:
+        yield loop, root
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def test_commission_against_a_node_opcua_server(node_plant: Any) -> None:
+    """The whole installation over another stack: the model it finds is the server's."""
+    loop, root = node_plant
+    (root / "client.toml").write_text(loop)
+    env = {**os.environ, "LOOPDOCTOR_TEST_NODE_PASSWORD": NODE_PASSWORD}
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "loopdoctor",
+            "commission",
+            str(root / "client.toml"),
+            "--json",
+            str(root / "result.json"),
+            "--out",
+            str(root / "out"),
+            "--no-report",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    result = json.loads((root / "result.json").read_text())
+    assert result["outcome"] == "tuned", result["reason"]
+    step = result["step_test"]
+    assert step["static_gain"] == pytest.approx(PROCESS["gain"], rel=0.05)
+    assert result["setpoint_step"]["static_gain"] == pytest.approx(PROCESS["gain"], rel=0.05)
+    # the apparent dead time includes half a sample of the zero-order hold
+    assert step["dead_time"] == pytest.approx(PROCESS["dead_time"] + 0.5, abs=1.0)
+    assert step["time_constant"] == pytest.approx(PROCESS["time_constant"], rel=0.15)
+    assert result["controller"]["robustness"] == pytest.approx(1.4, abs=0.05)
