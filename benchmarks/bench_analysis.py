@@ -25,7 +25,6 @@ import time
 import numpy as np
 
 from loopdoctor.analysis import (
-    LinearModel,
     adapt_relay_amplitude,
     analyse_ramp,
     analyse_relay,
@@ -36,6 +35,7 @@ from loopdoctor.analysis import (
 )
 from loopdoctor.control.relay import ZeroCrossingRelay
 from loopdoctor.loopfile import NoiseConfig, ProcessConfig, SimulatedPlantConfig, ValveConfig
+from loopdoctor.model import ProcessModel
 from loopdoctor.plant.simulated import SimulatedPlant, run_open_loop
 
 PROCESSES: list[tuple[str, float, float, tuple[float, ...]]] = [
@@ -132,9 +132,10 @@ def main() -> None:
     )
     seed = 0
     for name, K, L, tcs in PROCESSES:
-        true = LinearModel(K, L, tcs)
+        true = ProcessModel.from_time_constants(K, L, tcs)
         tar = true.time_scale()
-        ku_true, tu_true = true.ultimate_point()
+        up_true = true.ultimate_point()
+        ku_true, tu_true = up_true.gain, up_true.period
         for frac in NOISE:
             for hf in H_FRACTIONS:
                 seed += 1
@@ -157,7 +158,9 @@ def main() -> None:
                     noise_time_constant=tau,
                     allowed_deviation_u=AU,
                 )
-                model = LinearModel(s.static_gain, s.dead_time, (s.time_constant,))
+                model = ProcessModel.from_time_constants(
+                    s.static_gain, s.dead_time, (s.time_constant,)
+                )
                 design = design_ramp(
                     u0=U0,
                     static_gain=s.static_gain,

@@ -39,10 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.batch import BACKLASH, BATCH, NOISE_LEVELS, SLIP_JUMP, STICTION, VALVES
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.ramp import PROBE_COUNT, RampDesign, analyse_ramp, design_ramp
 from loopdoctor.analysis.valve_verdict import classify_valve
 from loopdoctor.loopfile import LoopFile, load_loopfile, parse_loopfile
+from loopdoctor.model import ProcessModel
 from loopdoctor.plant.simulated import SimulatedPlant
 from loopdoctor.runtime.session import SessionOptions, run_session
 
@@ -129,7 +129,9 @@ def run_case(loop: LoopFile, name: str, valve: str, noise: float) -> Case:
         plant.write(float(uk))
         plant.advance()
     tr = t[-1] + h + np.arange(ur.size) * h
-    model = LinearModel(data.gain, max(data.dead_time, 0.0), (max(data.time_constant, h),))
+    model = ProcessModel.from_time_constants(
+        data.gain, max(data.dead_time, 0.0), (max(data.time_constant, h),)
+    )
     common = {
         "model": model,
         "noise_std": data.noise,

@@ -14,8 +14,10 @@ Modules (the installation procedure's steps, issue 4):
 - :mod:`~loopdoctor.analysis.setpoint` — the closed-loop setpoint step (step 6)
 - :mod:`~loopdoctor.analysis.fit` — FOPDT/SOPDT fits to all open-loop data
 - :mod:`~loopdoctor.analysis.detectors` — sensor-fault and load-disturbance detectors
-- :mod:`~loopdoctor.analysis.lti`, :mod:`~loopdoctor.analysis.valve` — exact sampled
-  models with delay, the valve models
+- :mod:`~loopdoctor.analysis.valve` — the valve models
+
+The process models the analysis fits and simulates are
+:class:`loopdoctor.model.ProcessModel` (exact sampled responses with delay).
 
 Bad arguments raise :class:`AnalysisInputError` (an ``InputError``: exit code 2).
 """
@@ -23,7 +25,6 @@ Bad arguments raise :class:`AnalysisInputError` (an ``InputError``: exit code 2)
 from loopdoctor.analysis._validate import AnalysisInputError
 from loopdoctor.analysis.detectors import LoadCheck, LoadDisturbanceDetector, SensorFaultDetector
 from loopdoctor.analysis.fit import STRUCTURES, Experiment, ModelFit, fit_model
-from loopdoctor.analysis.lti import LinearModel, RecursiveModel
 from loopdoctor.analysis.noise import (
     NoiseEstimate,
     Stationarity,
@@ -69,14 +70,12 @@ __all__ = [
     "STRUCTURES",
     "AnalysisInputError",
     "Experiment",
-    "LinearModel",
     "LoadCheck",
     "LoadDisturbanceDetector",
     "ModelFit",
     "NoiseEstimate",
     "RampDesign",
     "RampResult",
-    "RecursiveModel",
     "RelayAdaptation",
     "RelayConvergence",
     "RelayResult",

@@ -22,7 +22,7 @@ from loopdoctor.analysis._validate import (
     check_nonnegative,
     check_positive,
 )
-from loopdoctor.analysis.lti import LinearModel, RecursiveModel
+from loopdoctor.model import DiscreteStepper, ProcessModel
 
 __all__ = ["LoadCheck", "LoadDisturbanceDetector", "SensorFaultDetector"]
 
@@ -223,7 +223,7 @@ class LoadDisturbanceDetector:
 
     def __init__(
         self,
-        model: LinearModel,
+        model: ProcessModel,
         sample_time: float,
         *,
         y0: float,
@@ -239,7 +239,9 @@ class LoadDisturbanceDetector:
         self.unc = check_nonnegative("model_uncertainty", model_uncertainty)
         self.n_sigma = check_positive("n_sigma", n_sigma)
         self.y0 = check_finite("y0", y0)
-        self._sim = RecursiveModel(model, self.h, check_finite("u0", u0))
+        self.u0 = check_finite("u0", u0)
+        # the model's response to u − u0 from rest, one sample at a time
+        self._sim = DiscreteStepper(model.discretise(self.h))
         scale = max(model.time_scale(), self.h)
         self.filter_time = 0.5 * max(scale, 5.0 * tau, 5.0 * self.h)
         a = 1.0 - math.exp(-self.h / self.filter_time)
@@ -275,7 +277,7 @@ class LoadDisturbanceDetector:
         size; a disturbance while u is still (noise estimation, stationarity
         waits) is caught as well as with a good model.
         """
-        model = LinearModel(
+        model = ProcessModel.from_time_constants(
             check_finite("estimated_gain", estimated_gain),
             check_nonnegative("estimated_delay", estimated_delay),
             (check_positive("estimated_time_constant", estimated_time_constant),),
@@ -294,7 +296,7 @@ class LoadDisturbanceDetector:
         """Feed y[k] (measured before u[k]) and the u[k] then applied."""
         pred = self._sim.output()
         self._env = max(abs(pred), self._env * self._env_decay)
-        self._sim.update(u)
+        self._sim.update(u - self.u0)
         if not math.isfinite(y):
             return LoadCheck(False, math.nan, self._rf, math.inf)
         r = y - self.y0 - pred

@@ -1,7 +1,7 @@
 """Low-order models with delay fitted to recorded experiments (output error).
 
 The model is simulated with the recorded input (exactly, for a held input; see
-:mod:`loopdoctor.analysis.lti`) and its parameters chosen by least squares on y
+:mod:`loopdoctor.model.response`) and its parameters chosen by least squares on y
 over all experiments together: one gain and dynamics, one stationary level per
 experiment.  The gain and the levels enter linearly and are eliminated at each
 evaluation (variable projection, Golub & Pereyra, SIAM J. Numer. Anal. 10 (1973)
@@ -28,8 +28,8 @@ from numpy.typing import NDArray
 from scipy import optimize
 
 from loopdoctor.analysis._validate import AnalysisInputError, as_series, check_time
-from loopdoctor.analysis.lti import LinearModel, convolve_causal
 from loopdoctor.loopfile import ProcessConfig
+from loopdoctor.model import ProcessModel, convolve_causal
 
 __all__ = ["STRUCTURES", "Experiment", "ModelFit", "fit_model"]
 
@@ -130,9 +130,11 @@ class ModelFit:
     time_constant_uncertainties: tuple[float, ...]
     samples: int
 
-    def model(self) -> LinearModel:
-        """The fitted dynamics as a :class:`LinearModel`."""
-        return LinearModel(self.gain, self.delay, self.time_constants, self.zeros)
+    def model(self) -> ProcessModel:
+        """The fitted dynamics as a :class:`~loopdoctor.model.ProcessModel`."""
+        return ProcessModel.from_time_constants(
+            self.gain, self.delay, self.time_constants, self.zeros
+        )
 
     def time_scale(self) -> float:
         """Average residence time L + ΣT − ΣZ, s."""
@@ -175,14 +177,18 @@ class _Problem:
         self.levels = np.column_stack(cols)
         self.evaluations = 0
 
-    def model(self, theta: FloatArray) -> LinearModel:
-        L = float(theta[0])
+    def lags(self, theta: FloatArray) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The time constants of the poles and of the zeros for theta, s."""
         if self.structure == "fopdt":
-            return LinearModel(1.0, L, (math.exp(theta[1]),))
+            return (math.exp(theta[1]),), ()
         tcs = (math.exp(theta[1]), math.exp(theta[2]))
         if self.structure == "sopdt":
-            return LinearModel(1.0, L, tcs)
-        return LinearModel(1.0, L, tcs, (float(theta[3]),))
+            return tcs, ()
+        return tcs, (float(theta[3]),)
+
+    def model(self, theta: FloatArray) -> ProcessModel:
+        tcs, zeros = self.lags(theta)
+        return ProcessModel.from_time_constants(1.0, float(theta[0]), tcs, zeros)
 
     def regressor(self, theta: FloatArray) -> FloatArray:
         self.evaluations += 1
@@ -240,12 +246,12 @@ def _refine(p: _Problem, theta0: FloatArray) -> FloatArray:
     return np.asarray(res.x, dtype=float)
 
 
-def _grid_start(p: _Problem, hint: LinearModel | None) -> FloatArray:
+def _grid_start(p: _Problem, hint: ProcessModel | None) -> FloatArray:
     """A FOPDT starting point: the best of a coarse grid (and the hint)."""
     best: tuple[float, FloatArray] | None = None
     candidates: list[FloatArray] = []
     if hint is not None:
-        T = max(sum(hint.time_constants), p.hmin)
+        T = max(sum((-1.0 / q).real for q in hint.poles), p.hmin)
         candidates.append(np.array([hint.delay, math.log(T)]))
     scale = p.span
     for T in np.geomspace(max(p.hmin / 2, scale / 2000), scale / 2, 9):
@@ -292,8 +298,7 @@ def _result(p: _Problem, theta: FloatArray, noise_std: float | None) -> ModelFit
     except np.linalg.LinAlgError:  # pragma: no cover - pinv does not raise in practice
         cov = np.full((J.shape[1], J.shape[1]), np.inf)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    m = p.model(theta)
-    tcs = m.time_constants
+    tcs, zeros = p.lags(theta)
     tc_unc = tuple(float(T * sd[1 + i]) for i, T in enumerate(tcs))
     order = sorted(range(len(tcs)), key=lambda i: -tcs[i])
     levels = tuple(float(v) for v in beta[1:])
@@ -303,7 +308,7 @@ def _result(p: _Problem, theta: FloatArray, noise_std: float | None) -> ModelFit
         gain=K,
         delay=float(theta[0]),
         time_constants=tuple(tcs[i] for i in order),
-        zeros=m.zeros,
+        zeros=zeros,
         residual_rms=math.sqrt(float(np.dot(r, r)) / p.n),
         bias=levels[0] - K * first.start_input,
         levels=levels,
@@ -318,7 +323,7 @@ def fit_model(
     experiments: Sequence[Experiment],
     structure: str = "fopdt",
     *,
-    initial: LinearModel | None = None,
+    initial: ProcessModel | None = None,
     noise_std: float | None = None,
 ) -> ModelFit:
     """Fit a low-order model with delay to all the recorded open-loop experiments.
@@ -342,7 +347,7 @@ def fit_model(
     --------
     >>> t = np.arange(300.0)
     >>> u = np.where(t < 20, 0.0, 1.0)
-    >>> y = 2.0 + LinearModel(1.5, 7.0, (12.0,)).simulate(u, 1.0)
+    >>> y = 2.0 + ProcessModel.fopdt(1.5, 7.0, 12.0).simulate(u, 1.0)
     >>> fit = fit_model([Experiment.of(t, y, u)])
     >>> round(fit.gain, 3), round(fit.delay, 2), round(fit.time_constants[0], 2)
     (1.5, 7.0, 12.0)

@@ -41,8 +41,8 @@ from loopdoctor.analysis._validate import (
     check_positive,
     check_time,
 )
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.valve_fit import fit_valve_models
+from loopdoctor.model import ProcessModel
 
 __all__ = ["PROBE_COUNT", "RampDesign", "RampResult", "analyse_ramp", "design_ramp"]
 
@@ -296,7 +296,7 @@ class RampResult:
     hysteresis: float
     hysteresis_uncertainty: float
     gain: float
-    model: LinearModel
+    model: ProcessModel
     residual_rms: float
     noise_ar: float
     innovation_std: float
@@ -315,7 +315,7 @@ def analyse_ramp(
     y: Sequence[float] | NDArray[Any],
     u: Sequence[float] | NDArray[Any],
     *,
-    model: LinearModel,
+    model: ProcessModel,
     noise_std: float,
     noise_time_constant: float = 0.0,
     allowed_deviation_u: float | None = None,

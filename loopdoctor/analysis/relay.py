@@ -38,7 +38,7 @@ from loopdoctor.analysis._validate import (
     check_positive,
     check_time,
 )
-from loopdoctor.analysis.lti import LinearModel
+from loopdoctor.model import ProcessModel
 
 __all__ = [
     "RelayAdaptation",
@@ -382,7 +382,7 @@ def _zoh(w: float, h: float) -> complex:
 
 def _klt_model(
     static_gain: float, w: float, g: complex, time_scale: float | None = None
-) -> LinearModel | None:
+) -> ProcessModel | None:
     """K·e^{−sL}/(1 + sT)^n through G(0) = K and the measured point G(iω).
 
     For each n = 1..8, T follows from the magnitude and L from the phase (for n = 1
@@ -395,14 +395,14 @@ def _klt_model(
     phase = math.atan2(g.imag * np.sign(static_gain), g.real * np.sign(static_gain))
     if phase > 0:
         phase -= 2 * math.pi
-    best: tuple[float, LinearModel] | None = None
+    best: tuple[float, ProcessModel] | None = None
     for n in range(1, 9) if time_scale is not None else (1,):
         T = math.sqrt(ratio ** (2.0 / n) - 1.0) / w
         L = (-phase - n * math.atan(w * T)) / w
         if L + 0.05 * n * T < 0:  # slightly negative: a delay-free process, measured
             continue
         L = max(L, 0.0)
-        m = LinearModel(static_gain, L, (T,) * n)
+        m = ProcessModel.lags(static_gain, L, T, n)
         miss = abs(L + n * T - time_scale) if time_scale is not None else 0.0
         if best is None or miss < best[0]:
             best = (miss, m)
@@ -418,7 +418,7 @@ def analyse_relay(
     periods: int | None = None,
     static_gain: float | None = None,
     time_scale: float | None = None,
-    model: LinearModel | None = None,
+    model: ProcessModel | None = None,
     noise_std: float | None = None,
     noise_time_constant: float = 0.0,
 ) -> RelayResult:
@@ -499,7 +499,7 @@ def analyse_relay(
         # the sampled harmonic of a model driven by the same u, against its exact G(iω),
         # measures the aliasing of y's higher harmonics and the leakage of the window
         for _ in range(2):
-            g_model = complex(local.frequency_response(w)[0])
+            g_model = complex(local.frequency_response(w))
             y_model = local.simulate(ua, h, u_initial=b)
             g_model_sampled, _ = _harmonic(y_model, ua, k0, k1, m, h)
             g1 = raw * g_model / g_model_sampled
@@ -593,7 +593,7 @@ def _harmonic_noise(
     return math.inf if abs(U) == 0 else float(math.sqrt(var_y) / abs(U))
 
 
-def _move_to_180(g1: complex, w1: float, local: LinearModel) -> tuple[float, float] | None:
+def _move_to_180(g1: complex, w1: float, local: ProcessModel) -> tuple[float, float] | None:
     """Follow G(iω) ≈ G1·M(iω)/M(iω1) from ω1 to its −180° point: (Ku, ωu).
 
     The phase is continued with the model's unwrapped phase, so fast-turning
@@ -603,10 +603,10 @@ def _move_to_180(g1: complex, w1: float, local: LinearModel) -> tuple[float, flo
     p1 = math.atan2(sgn * g1.imag, sgn * g1.real)
     if p1 > 0:
         p1 -= 2 * math.pi  # near −π, in (−2π, 0]
-    ref = local.phase(w1)
+    ref = float(local.phase(w1))
 
     def phase(w: float) -> float:
-        return p1 + local.phase(w) - ref + math.pi  # 0 at the −180° point
+        return p1 + float(local.phase(w)) - ref + math.pi  # 0 at the −180° point
 
     lo, hi = 0.5 * w1, 2.0 * w1
     if not (phase(lo) > 0 > phase(hi)):
@@ -620,7 +620,7 @@ def _move_to_180(g1: complex, w1: float, local: LinearModel) -> tuple[float, flo
     wu = 0.5 * (lo + hi)
     mag = (
         abs(g1)
-        * abs(complex(local.frequency_response(wu)[0]))
-        / abs(complex(local.frequency_response(w1)[0]))
+        * abs(complex(local.frequency_response(wu)))
+        / abs(complex(local.frequency_response(w1)))
     )
     return 1.0 / mag, wu

@@ -40,10 +40,10 @@ from loopdoctor.analysis._validate import (
     check_time,
 )
 from loopdoctor.analysis.fit import Experiment, ModelFit, fit_model
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.noise import check_stationarity, mean_uncertainty
 from loopdoctor.analysis.valve import backlash_position
 from loopdoctor.analysis.valve_fit import fit_valve_models
+from loopdoctor.model import ProcessModel
 
 __all__ = [
     "INVISIBLE_GROWTH",
@@ -478,7 +478,7 @@ class StepSeriesResult:
     settled: bool
     consistency: float
     model: ModelFit
-    dynamics: LinearModel
+    dynamics: ProcessModel
 
 
 #: χ²₁ quantile at p = 1e-4: a play is reported only beyond it.

@@ -38,7 +38,6 @@ import numpy as np
 from scipy import optimize
 
 from loopdoctor.analysis._validate import AnalysisInputError
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.valve_model import (
     DAMPING_RANGE,
     STRUCTURES,
@@ -48,6 +47,7 @@ from loopdoctor.analysis.valve_model import (
     _Problem,
     valve_positions,
 )
+from loopdoctor.model import ProcessModel
 
 __all__ = ["HYPOTHESES", "ValveFits", "ValveModelFit", "fit_valve_models", "valve_positions"]
 
@@ -81,7 +81,7 @@ class ValveModelFit:
     hypothesis: str
     lag: float
     slip_jump: float
-    model: LinearModel
+    model: ProcessModel
     level: float
     rss: float
     parameters: int
@@ -144,7 +144,7 @@ def _fit_theta(
         lo[2], hi[2] = math.log(DAMPING_RANGE[0]), math.log(DAMPING_RANGE[1])
     lo_a, hi_a = np.array(lo), np.array(hi)
     x0 = np.clip(theta0, lo_a + 1e-9, hi_a - 1e-9)
-    time_scale = float(x0[0]) + sum(_dynamics(x0, p.structure).time_constants)
+    time_scale = float(x0[0]) + sum(_dynamics(x0, p.structure).lag_time_constants)
     scale = np.ones(x0.size)
     scale[0] = max(p.h, 0.05 * time_scale)
     if zero:
@@ -291,7 +291,7 @@ def _model_fit(
     beta, r = p.solve(lag, jump, theta)
     dyn = _dynamics(theta, p.structure)
     K = float(beta[1]) if beta[1] != 0 else 1e-300
-    model = LinearModel(K, dyn.delay, dyn.time_constants, dyn.zeros)
+    model = dyn.with_gain(K)
     return ValveModelFit(hyp, lag, jump, model, float(beta[0]), float(np.dot(r, r)), n_par)
 
 
@@ -336,7 +336,7 @@ def fit_valve_models(
     u: FloatArray,
     sample_time: float,
     *,
-    start: LinearModel,
+    start: ProcessModel,
     phi: float,
     k_fit: int = 0,
     previous_direction: int = 0,
@@ -385,7 +385,7 @@ def fit_valve_models(
         raise AnalysisInputError("y", y, "needs at least 20 valid samples to fit a valve model")
     lag_max = 0.5 * stuck_max
     # SOPDT starts from the FOPDT: T2 a fraction of T, the dead time reduced by half of it
-    L0, T0 = start.delay, max(sum(start.time_constants), h)
+    L0, T0 = start.delay, max(sum(start.lag_time_constants), h)
     starts = []
     for a in (0.15, 0.4):
         T2 = a * T0

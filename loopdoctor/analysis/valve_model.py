@@ -20,10 +20,10 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import linalg, signal
+from scipy import signal
 
 from loopdoctor.analysis._validate import AnalysisInputError
-from loopdoctor.analysis.lti import LinearModel
+from loopdoctor.model import ProcessModel
 
 __all__ = ["STRUCTURES", "valve_positions"]
 
@@ -154,19 +154,22 @@ STRUCTURES: dict[str, tuple[int, bool]] = {
 DAMPING_RANGE: tuple[float, float] = (0.05, 0.995)
 
 
-def _dynamics(theta: FloatArray, structure: str = "sopdt") -> LinearModel:
+def _dynamics(theta: FloatArray, structure: str = "sopdt") -> ProcessModel:
     """The unit-gain dynamics of θ: e^{−sL}·(1 + sZ)/Π(1 + sTi).
 
     An underdamped pair is reported as two equal lags ζT (the same gain, dead time
-    and average residence time L + 2ζT): :class:`LinearModel` has real poles only.
+    and average residence time L + 2ζT), so that the fit's model has real time
+    constants as every other structure's.
     """
     n, zero = STRUCTURES[structure]
     if structure == "under":
         T, zeta = math.exp(float(theta[1])), math.exp(float(theta[2]))
-        return LinearModel(1.0, max(float(theta[0]), 0.0), (zeta * T, zeta * T))
+        return ProcessModel.from_time_constants(
+            1.0, max(float(theta[0]), 0.0), (zeta * T, zeta * T)
+        )
     tcs = tuple(math.exp(float(v)) for v in theta[1 : 1 + n])
     zeros = (float(theta[1 + n]),) if zero else ()
-    return LinearModel(1.0, max(float(theta[0]), 0.0), tcs, zeros)
+    return ProcessModel.from_time_constants(1.0, max(float(theta[0]), 0.0), tcs, zeros)
 
 
 def _extend(theta: FloatArray, structure: str, h: float) -> list[FloatArray]:
@@ -197,36 +200,6 @@ def _extend(theta: FloatArray, structure: str, h: float) -> list[FloatArray]:
     return [np.asarray(theta, dtype=float)]
 
 
-def _chain_step(model: LinearModel, h: float, m: int) -> FloatArray:
-    """s(kh), k < m, of e^{−sL}(1 + sZ)/Π(1 + sTi) (s(0) = 0), for any number of lags.
-
-    The lags as a chain of first-order states (dx_i/dt = (x_{i−1} − x_i)/T_i, a
-    unit input), stepped exactly from the first sample after the dead time by one
-    matrix exponential per interval (Van Loan, IEEE TAC 23 (1978) 395–404); the
-    zero adds Z·dx_n/dt.  Equal lags need no special case.
-    """
-    tcs = model.time_constants
-    n = len(tcs)
-    A = np.zeros((n + 1, n + 1))  # the last row and column: the constant input
-    for i, T in enumerate(tcs):
-        A[i, i] = -1.0 / T
-        A[i, i - 1 if i else n] = 1.0 / T
-    z = model.zeros[0] if model.zeros else 0.0
-    out = np.zeros(m)
-    k0 = int(model.delay // h) + 1
-    if k0 >= m:
-        return out
-    x = np.zeros(n + 1)
-    x[n] = 1.0
-    x = linalg.expm(A * (k0 * h - model.delay)) @ x
-    step = linalg.expm(A * h)
-    prev = n - 2 if n > 1 else n
-    for k in range(k0, m):
-        out[k] = x[n - 1] + z * (x[prev] - x[n - 1]) / tcs[-1]
-        x = step @ x
-    return out
-
-
 def _pulse_filter(
     theta: FloatArray, h: float, structure: str = "sopdt"
 ) -> tuple[FloatArray, FloatArray]:
@@ -242,10 +215,11 @@ def _pulse_filter(
     if structure == "under":
         return _underdamped_filter(theta, h)
     model = _dynamics(theta, structure)
-    n = len(model.time_constants)
+    lags = model.lag_time_constants
+    n = len(lags)
     m = int(model.delay // h) + n + 2
-    g = model.step_table(h, m) if n <= 2 else _chain_step(model, h, m)
-    a = np.poly(np.exp(-h / np.asarray(model.time_constants)))
+    g = model.step_table(h, m)
+    a = np.poly(np.exp(-h / np.asarray(lags)))
     b = np.convolve(a, np.diff(g, prepend=0.0))[:m]
     return b, np.asarray(a, dtype=float)
 

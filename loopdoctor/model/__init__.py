@@ -13,7 +13,7 @@ imports none of them.
 
 from __future__ import annotations
 
-from loopdoctor.model.discrete import DiscreteModel
+from loopdoctor.model.discrete import DiscreteModel, DiscreteStepper
 from loopdoctor.model.errors import ModelInputError
 from loopdoctor.model.frequency import UltimatePoint
 from loopdoctor.model.process import LagModel, ProcessModel, as_process_model
@@ -22,6 +22,7 @@ from loopdoctor.model.response import convolve_causal
 
 __all__ = [
     "DiscreteModel",
+    "DiscreteStepper",
     "LagModel",
     "ModelInputError",
     "ProcessModel",

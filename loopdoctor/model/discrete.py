@@ -15,6 +15,7 @@ of A, so integrating processes are discretised the same way.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -27,7 +28,7 @@ from loopdoctor.model.realise import hold_integrals
 if TYPE_CHECKING:
     from loopdoctor.model.process import ProcessModel
 
-__all__ = ["DiscreteModel", "discretise"]
+__all__ = ["DiscreteModel", "DiscreteStepper", "discretise"]
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -122,16 +123,62 @@ class DiscreteModel:
         input before k = 0 is ``w_initial``.  Deviation form: y = 0 at rest at 0.
         """
         wa = np.asarray(w, dtype=float)
-        m, j, n = self.delay_samples, self.feedthrough_lag, self.order
-        past = np.concatenate([np.full(m + 1, float(w_initial)), wa])
-        x = self.steady_state(w_initial)
+        run = DiscreteStepper(self, w_initial)
         y = np.empty(wa.size)
-        for k in range(wa.size):
-            i = k + m + 1  # index of w(k) in past
-            y[k] = float(self.C @ x) + self.D * past[i - j] if n else self.D * past[i - j]
-            if n:
-                x = self.Phi @ x + self.Gamma0 * past[i - m] + self.Gamma1 * past[i - m - 1]
+        for k, wk in enumerate(wa):
+            y[k] = run.output(float(wk))
+            run.update(float(wk))
         return y
+
+
+class DiscreteStepper:
+    """A :class:`DiscreteModel` run one sample at a time (fixed memory, O(n²) per sample).
+
+    Parameters
+    ----------
+    discrete
+        The discretised process.
+    w_initial
+        The input the process is at rest with when started, % (0 for an
+        integrating process); the delay line holds it too.
+    """
+
+    __slots__ = ("_past", "discrete", "x")
+
+    def __init__(self, discrete: DiscreteModel, w_initial: float = 0.0) -> None:
+        self.discrete = discrete
+        self.x: FloatArray = discrete.steady_state(w_initial)
+        m = discrete.delay_samples
+        # w(k−m−1) … w(k−1), oldest first
+        self._past: deque[float] = deque([float(w_initial)] * (m + 1), maxlen=m + 1)
+
+    def output(self, w_now: float | None = None) -> float:
+        """y(k) at the current instant, units of y.
+
+        ``w_now`` is the input applied at this instant; it matters only for a
+        biproper process without dead time (then it is required).
+        """
+        d = self.discrete
+        y = float(d.C @ self.x) if d.order else 0.0
+        if d.D:
+            j = d.feedthrough_lag
+            if j == 0:
+                if w_now is None:
+                    raise ModelInputError("w_now", None, "needed: y(k) depends on w(k)")
+                y += d.D * w_now
+            else:
+                y += d.D * self._past[-j]
+        return y
+
+    def update(self, w: float) -> None:
+        """Apply w over [kh, (k+1)h) and move the state to k + 1."""
+        d = self.discrete
+        m = d.delay_samples
+        past = self._past
+        if d.order:
+            w_m = w if m == 0 else past[-m]
+            self.x = d.Phi @ self.x + d.Gamma0 * w_m + d.Gamma1 * past[0]
+        past.append(float(w))
 
 
 def discretise(model: ProcessModel, sample_time: float) -> DiscreteModel:

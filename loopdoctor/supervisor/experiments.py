@@ -18,7 +18,6 @@ from numpy.typing import NDArray
 from loopdoctor.analysis.closed_loop import closed_loop_settled as settled_in_closed_loop
 from loopdoctor.analysis.closed_loop import closed_loop_time as closed_loop_time_of
 from loopdoctor.analysis.fit import Experiment, fit_model
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.noise import check_stationarity, estimate_noise, stationarity_window
 from loopdoctor.analysis.oscillation import oscillation_persists as manual_check
 from loopdoctor.analysis.ramp import PROBE_COUNT, RampDesign, analyse_ramp, design_ramp
@@ -38,6 +37,7 @@ from loopdoctor.analysis.step import (
 )
 from loopdoctor.analysis.valve_verdict import classify_valve
 from loopdoctor.control.params import PIDParameters
+from loopdoctor.model import ProcessModel
 from loopdoctor.supervisor.data import LoopData
 from loopdoctor.tuning.result import Tuning, TuningEvidence
 from loopdoctor.tuning.tune import tune
@@ -293,8 +293,8 @@ def step_series_weak(data: LoopData, res: dict[str, Any], k_from: int) -> str | 
 # ----------------------------------------------------------------------------- ramp
 
 
-def _step_model(data: LoopData) -> LinearModel:
-    return LinearModel(
+def _step_model(data: LoopData) -> ProcessModel:
+    return ProcessModel.from_time_constants(
         gain=data.gain,
         delay=max(data.dead_time, 0.0),
         time_constants=(max(data.time_constant, data.h),),
@@ -563,7 +563,7 @@ def evidence(data: LoopData, *, any_relay: bool = False) -> TuningEvidence:
     model: Any = data.process_model
     fit = data.results.get("_model")
     if model is None and fit is not None:
-        model = LinearModel(
+        model = ProcessModel.from_time_constants(
             gain=fit["gain"], delay=fit["delay"], time_constants=tuple(fit["time_constants"])
         )
     return TuningEvidence(

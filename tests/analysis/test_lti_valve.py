@@ -11,14 +11,14 @@ from hypothesis import strategies as st
 from scipy import signal
 
 from loopdoctor.analysis.fit import Experiment, fit_model
-from loopdoctor.analysis.lti import LinearModel, RecursiveModel
 from loopdoctor.analysis.valve import backlash_position, stiction_position
+from loopdoctor.model import DiscreteStepper, ProcessModel
 from loopdoctor.plant.valve import BacklashValve, StictionValve
 from tests.analysis.signals import open_loop, plant
 
 
 def test_step_response_matches_scipy() -> None:
-    m = LinearModel(1.0, 0.0, (5.0, 7.0, 1.0), (2.0,))
+    m = ProcessModel.from_time_constants(1.0, 0.0, (5.0, 7.0, 1.0), (2.0,))
     t = np.arange(0, 100, 0.1)
     _, ref = signal.step(signal.lti([2, 1], np.polymul(np.polymul([5, 1], [7, 1]), [1, 1])), T=t)
     assert np.max(np.abs(m.unit_step(t) - ref)) < 1e-9
@@ -39,20 +39,21 @@ def test_simulation_matches_the_simulator(
     rng = np.random.default_rng(1)
     u = 50 + np.cumsum(rng.standard_normal(400))
     run = open_loop(plant(K, L, tcs, h, zeros=zeros), u)
-    m = LinearModel(K, L, tcs, zeros)
+    m = ProcessModel.from_time_constants(K, L, tcs, zeros)
     y = K * u[0] + m.simulate(u, h)
     assert np.max(np.abs(y - run.y)) < 1e-8 * max(1.0, np.max(np.abs(run.y)))
-    rec = RecursiveModel(m, h, u[0])
+    rec = DiscreteStepper(m.discretise(h))
     out = []
     for uk in u:
         out.append(rec.output())
-        rec.update(float(uk))
+        rec.update(float(uk) - u[0])
     assert np.max(np.abs(K * u[0] + np.array(out) - run.y)) < 1e-8 * np.max(np.abs(run.y))
 
 
 def test_fopdt_ultimate_point_closed_form() -> None:
     K, L, T = 2.0, 3.0, 7.0
-    ku, tu = LinearModel(K, L, (T,)).ultimate_point()
+    _up = ProcessModel.from_time_constants(K, L, (T,)).ultimate_point()
+    ku, tu = _up.gain, _up.period
     w = 2 * math.pi / tu
     assert w * L + math.atan(w * T) == pytest.approx(math.pi, abs=1e-9)
     assert ku == pytest.approx(math.sqrt(1 + (w * T) ** 2) / K, rel=1e-9)
@@ -61,7 +62,7 @@ def test_fopdt_ultimate_point_closed_form() -> None:
 @pytest.mark.parametrize("structure", ["fopdt", "sopdt"])
 def test_fit_recovers_its_own_structure(structure: str) -> None:
     tcs = (12.0,) if structure == "fopdt" else (12.0, 4.0)
-    true = LinearModel(-1.4, 6.3, tcs)
+    true = ProcessModel.from_time_constants(-1.4, 6.3, tcs)
     t = np.arange(600.0)
     u = 30 + 4 * np.sign(np.sin(2 * math.pi * t / 150))
     y = 7.0 + true.simulate(u, 1.0)

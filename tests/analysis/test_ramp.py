@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 
 from loopdoctor.analysis._validate import AnalysisInputError
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.ramp import analyse_ramp, design_ramp
 from loopdoctor.loopfile import ValveConfig
+from loopdoctor.model import ProcessModel
 from tests.analysis.signals import backlash, open_loop, plant, step_sequence, stiction
 
 # the paper's process and the FOPDT the step series finds for it (L + T ≈ 40 s)
-STEP_MODEL = LinearModel(0.9, 21.3, (19.3,))
+STEP_MODEL = ProcessModel.from_time_constants(0.9, 21.3, (19.3,))
 
 
-def ramp_u(h: float, model: LinearModel = STEP_MODEL, u0: float = 40.0) -> np.ndarray:
+def ramp_u(h: float, model: ProcessModel = STEP_MODEL, u0: float = 40.0) -> np.ndarray:
     d = design_ramp(
         u0=u0,
         static_gain=model.gain,
@@ -185,7 +185,7 @@ def test_no_false_alarm_on_linear_valve(seed: int) -> None:
 
 def test_negative_gain_other_process_and_sample_time() -> None:
     # FOPDT, negative gain, h = Tar/50, the step model slightly off (as step fits are)
-    model = LinearModel(-2.0, 4.5, (21.0,))
+    model = ProcessModel.from_time_constants(-2.0, 4.5, (21.0,))
     cfg = plant(-2.0, 5.0, (20.0,), 0.5, valve=stiction(1.5, 0.5), noise_std=0.05, seed=8)
     r = open_loop(cfg, ramp_u(0.5, model, u0=60.0))
     res = analyse_ramp(r.t, r.y, r.u, model=model, noise_std=0.05, previous_direction=0)
@@ -201,7 +201,9 @@ def test_ramp_needs_a_reversal() -> None:
     u = np.linspace(40.0, 50.0, 200)
     r = open_loop(plant(1.0, 1.0, (5.0,), 1.0, valve=ValveConfig()), u)
     with pytest.raises(AnalysisInputError, match="never reverses"):
-        analyse_ramp(r.t, r.y, r.u, model=LinearModel(1.0, 1.0, (5.0,)), noise_std=0.0)
+        analyse_ramp(
+            r.t, r.y, r.u, model=ProcessModel.from_time_constants(1.0, 1.0, (5.0,)), noise_std=0.0
+        )
 
 
 PAPER_NOISE = {"noise_std": 0.22, "noise_time_constant": 10.0}
@@ -235,7 +237,7 @@ def test_step_series_and_ramp_fitted_together_at_the_papers_noise(
         r.t,
         r.y,
         r.u,
-        model=LinearModel(0.9, 15.5, (35.6,)),
+        model=ProcessModel.from_time_constants(0.9, 15.5, (35.6,)),
         ramp_start=float(r.t[steps.size]),
         allowed_deviation_u=10.0,
         **PAPER_NOISE,
@@ -256,8 +258,16 @@ def test_step_series_and_ramp_fitted_together_at_the_papers_noise(
 
 
 def test_ramp_start_must_leave_a_ramp() -> None:
-    r = open_loop(plant(1.0, 1.0, (5.0,), 1.0), ramp_u(1.0, LinearModel(1.0, 1.0, (5.0,))))
+    r = open_loop(
+        plant(1.0, 1.0, (5.0,), 1.0),
+        ramp_u(1.0, ProcessModel.from_time_constants(1.0, 1.0, (5.0,))),
+    )
     with pytest.raises(AnalysisInputError, match="ramp_start"):
         analyse_ramp(
-            r.t, r.y, r.u, model=LinearModel(1.0, 1.0, (5.0,)), noise_std=0.0, ramp_start=1e9
+            r.t,
+            r.y,
+            r.u,
+            model=ProcessModel.from_time_constants(1.0, 1.0, (5.0,)),
+            noise_std=0.0,
+            ramp_start=1e9,
         )

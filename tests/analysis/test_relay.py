@@ -9,7 +9,6 @@ import pytest
 from scipy import optimize
 
 from loopdoctor.analysis._validate import AnalysisInputError
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.relay import (
     _cycles,
     adapt_relay_amplitude,
@@ -19,6 +18,7 @@ from loopdoctor.analysis.relay import (
     relay_target_amplitude,
 )
 from loopdoctor.control.relay import ZeroCrossingRelay
+from loopdoctor.model import ProcessModel
 from loopdoctor.plant.simulated import SimulatedPlant
 from tests.analysis.signals import Run, plant, relay_run
 
@@ -30,7 +30,8 @@ def fopdt_ultimate(K: float, L: float, T: float) -> tuple[float, float]:
 
 
 def test_paper_ultimate_point_is_known() -> None:
-    ku, tu = LinearModel(0.9, 10.0, (10.0, 10.0, 10.0)).ultimate_point()
+    _up = ProcessModel.from_time_constants(0.9, 10.0, (10.0, 10.0, 10.0)).ultimate_point()
+    ku, tu = _up.gain, _up.period
     assert ku == pytest.approx(2.772, abs=5e-4)
     assert tu == pytest.approx(68.57, abs=5e-3)
 
@@ -132,8 +133,9 @@ def test_harmonics_beat_describing_function_on_lag_dominant() -> None:
 def test_high_order_needs_the_time_scale() -> None:
     # (1 + 5s)^-3, no delay, h = Tu/24: the oscillation is ~6 degrees short of -180;
     # a FOPDT through the point underestimates the magnitude slope, (1+sT)^3 does not
-    m = LinearModel(1.5, 0.0, (5.0,) * 3)
-    ku_true, tu_true = m.ultimate_point()
+    m = ProcessModel.from_time_constants(1.5, 0.0, (5.0,) * 3)
+    _up = m.ultimate_point()
+    ku_true, tu_true = _up.gain, _up.period
     run = relay_run(plant(1.5, 0.0, (5.0,) * 3, 0.75), 50.0, 1.0, 0.001, 400)
     with_scale = analyse_relay(run.t, run.y, run.u, bias=50.0, static_gain=1.5, time_scale=14.0)
     assert with_scale.ultimate_gain == pytest.approx(ku_true, rel=0.01)
@@ -143,7 +145,7 @@ def test_high_order_needs_the_time_scale() -> None:
 
 
 def test_model_correction_and_uncorrected() -> None:
-    m = LinearModel(0.9, 10.0, (10.0,) * 3)
+    m = ProcessModel.from_time_constants(0.9, 10.0, (10.0,) * 3)
     run = relay_run(plant(0.9, 10.0, (10.0,) * 3, 2.0), 40.0, 3.0, 0.01, 600)
     res = analyse_relay(run.t, run.y, run.u, bias=40.0, model=m)
     assert res.ultimate_gain == pytest.approx(2.772, rel=0.01)
@@ -183,8 +185,9 @@ def test_the_relay_transient_is_left_out() -> None:
     # e^{-10s}/((1+2s)(1+s)): u switching fast for the first 20 s (as the relay does when
     # it starts small against the noise) leaves a delay-dominant loop switching several
     # times per period for a while; only the limit cycle that follows is the ultimate point
-    m = LinearModel(1.0, 10.0, (2.0, 1.0))
-    ku_true, tu_true = m.ultimate_point()
+    m = ProcessModel.from_time_constants(1.0, 10.0, (2.0, 1.0))
+    _up = m.ultimate_point()
+    ku_true, tu_true = _up.gain, _up.period
     cfg = plant(1.0, 10.0, (2.0, 1.0), 0.5)
     p = SimulatedPlant(cfg, 50.0)
     relay = ZeroCrossingRelay(5.0, 0.01, 50.0, direction=1)

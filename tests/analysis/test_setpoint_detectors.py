@@ -7,8 +7,8 @@ import math
 import numpy as np
 
 from loopdoctor.analysis.detectors import LoadDisturbanceDetector, SensorFaultDetector
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.loopfile import EventConfig
+from loopdoctor.model import ProcessModel
 from loopdoctor.plant.simulated import SimulatedPlant
 from tests.analysis.signals import open_loop, plant, step_sequence
 
@@ -106,7 +106,7 @@ def test_load_detector_quiet_on_own_steps_fires_on_load() -> None:
     u = step_sequence(40.0, [35.0, 40.0, 45.0, 40.0], 300, 200)
     cfg = plant(0.9, 10.0, (10.0,) * 3, 1.0, noise_std=sigma, noise_time_constant=10.0, seed=3)
     r = open_loop(cfg, u)
-    step_model = LinearModel(0.9, 21.3, (19.3,))
+    step_model = ProcessModel.from_time_constants(0.9, 21.3, (19.3,))
     det = LoadDisturbanceDetector(
         step_model, 1.0, y0=0.9 * 40, u0=40.0, noise_std=sigma, noise_time_constant=10.0
     )

@@ -12,11 +12,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import signal
 
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.ramp import design_ramp
 from loopdoctor.analysis.valve_fit import fit_valve_models
 from loopdoctor.analysis.valve_model import _dynamics, _pulse_filter, valve_positions
 from loopdoctor.loopfile import ProcessConfig, SimulatedPlantConfig
+from loopdoctor.model import ProcessModel
 from loopdoctor.plant.valve import StictionValve
 from tests.analysis.signals import backlash, open_loop, plant, stiction
 
@@ -58,12 +58,12 @@ def test_pulse_filter_is_the_exact_sampled_response(
     b, a = _pulse_filter(th, h, structure)
     # against the simulator's own exact sampling of the same transfer function
     m = _dynamics(th, structure)
-    run = open_loop(plant(1.0, m.delay, m.time_constants, h, zeros=m.zeros), w)
+    run = open_loop(plant(1.0, m.delay, m.time_constants, h, zeros=m.zero_time_constants), w)
     y = signal.lfilter(b, a, w - w[0]) + w[0]
     assert np.max(np.abs(y - run.y)) < 1e-9 * np.max(np.abs(run.y))
 
 
-def _ramp(model: LinearModel, h: float, **kw: float) -> np.ndarray:
+def _ramp(model: ProcessModel, h: float, **kw: float) -> np.ndarray:
     d = design_ramp(
         u0=50.0,
         static_gain=model.gain,
@@ -81,7 +81,7 @@ def _ramp(model: LinearModel, h: float, **kw: float) -> np.ndarray:
 @pytest.mark.parametrize(("S", "J"), [(1.5, 0.0), (2.0, 1.0), (1.0, 1.0)])
 def test_noise_free_sopdt_recovers_the_valve(S: float, J: float) -> None:
     # the model's own structure, no noise
-    true = LinearModel(-1.3, 4.0, (12.0, 3.0))
+    true = ProcessModel.from_time_constants(-1.3, 4.0, (12.0, 3.0))
     u = _ramp(true, 0.5)
     cfg = plant(-1.3, 4.0, (12.0, 3.0), 0.5, valve=stiction(S, J), bias=80.0)
     r = open_loop(cfg, u)
@@ -89,7 +89,7 @@ def test_noise_free_sopdt_recovers_the_valve(S: float, J: float) -> None:
         r.y,
         r.u,
         0.5,
-        start=LinearModel(-1.0, 6.0, (13.0,)),
+        start=ProcessModel.from_time_constants(-1.0, 6.0, (13.0,)),
         phi=0.0,
         stuck_max=5.0,
     )
@@ -98,7 +98,7 @@ def test_noise_free_sopdt_recovers_the_valve(S: float, J: float) -> None:
     assert best.stiction == pytest.approx(S, abs=0.02)
     assert best.slip_jump == pytest.approx(J, abs=0.02)
     assert best.model.gain == pytest.approx(-1.3, rel=3e-3)
-    tar = best.model.delay + sum(best.model.time_constants) - sum(best.model.zeros)
+    tar = best.model.delay + sum(best.model.time_constants) - sum(best.model.zero_time_constants)
     assert tar == pytest.approx(19.0, rel=1e-2)
     assert fits.lr_valve > 1e3
     if J > 0:
@@ -109,22 +109,32 @@ def test_noise_free_sopdt_recovers_the_valve(S: float, J: float) -> None:
 
 def test_slow_process_many_samples_is_decimated_and_still_exact() -> None:
     # 2.5 e^{-60s}/((1 + 600s)(1 + 120s)) at h = 5 s: 156 samples per time scale
-    true = LinearModel(2.5, 60.0, (600.0, 120.0))
+    true = ProcessModel.from_time_constants(2.5, 60.0, (600.0, 120.0))
     u = _ramp(true, 5.0)
     r = open_loop(plant(2.5, 60.0, (600.0, 120.0), 5.0, valve=backlash(2.0), bias=60.0), u)
     fits = fit_valve_models(
-        r.y, r.u, 5.0, start=LinearModel(2.5, 150.0, (650.0,)), phi=0.0, stuck_max=5.0
+        r.y,
+        r.u,
+        5.0,
+        start=ProcessModel.from_time_constants(2.5, 150.0, (650.0,)),
+        phi=0.0,
+        stuck_max=5.0,
     )
     assert fits.backlash.stiction == pytest.approx(2.0, abs=0.02)
     assert fits.whitened_samples < r.y.size / 4  # blocks of five samples
 
 
 def test_white_noise_innovation_variance_and_no_slip_for_backlash() -> None:
-    true = LinearModel(0.9, 10.0, (20.0, 8.0))
+    true = ProcessModel.from_time_constants(0.9, 10.0, (20.0, 8.0))
     u = _ramp(true, 1.0, noise_std=0.1)
     r = open_loop(plant(0.9, 10.0, (20.0, 8.0), 1.0, valve=backlash(1.0), noise_std=0.1, seed=4), u)
     fits = fit_valve_models(
-        r.y, r.u, 1.0, start=LinearModel(0.9, 14.0, (24.0,)), phi=0.0, stuck_max=4.0
+        r.y,
+        r.u,
+        1.0,
+        start=ProcessModel.from_time_constants(0.9, 14.0, (24.0,)),
+        phi=0.0,
+        stuck_max=4.0,
     )
     # the whitened residual is the white measurement noise
     assert math.sqrt(fits.innovation_variance) == pytest.approx(0.1, rel=0.1)
@@ -161,14 +171,19 @@ def test_underdamped_pulse_filter_is_the_exact_sampled_response() -> None:
 def test_a_ringing_process_with_backlash_shows_no_slip_jump(zeta: float) -> None:
     # an underdamped process's overshoot is not a slip jump: the fit has a ringing structure
     T, L, h, d = 8.0, 4.0, 0.5, 2.0
-    true = LinearModel(1.0, L, (zeta * T, zeta * T))
+    true = ProcessModel.from_time_constants(1.0, L, (zeta * T, zeta * T))
     u = _ramp(true, h, noise_std=0.05)
     cfg = dataclasses.replace(
         _underdamped(T, zeta, L, h, noise_std=0.05, seed=3), valve=backlash(d)
     )
     r = open_loop(cfg, u)
     fits = fit_valve_models(
-        r.y, r.u, h, start=LinearModel(1.0, 6.0, (2 * zeta * T,)), phi=0.0, stuck_max=5.0
+        r.y,
+        r.u,
+        h,
+        start=ProcessModel.from_time_constants(1.0, 6.0, (2 * zeta * T,)),
+        phi=0.0,
+        stuck_max=5.0,
     )
     assert fits.lr_slip < 13.8
     assert fits.backlash.stiction == pytest.approx(d, abs=0.1)

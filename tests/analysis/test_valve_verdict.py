@@ -11,11 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from loopdoctor.analysis._validate import AnalysisInputError
-from loopdoctor.analysis.lti import LinearModel
 from loopdoctor.analysis.ramp import RampResult
 from loopdoctor.analysis.valve_verdict import classify_valve
+from loopdoctor.model import ProcessModel
 
-MODEL = LinearModel(0.9, 15.0, (14.0, 8.0))
+MODEL = ProcessModel.from_time_constants(0.9, 15.0, (14.0, 8.0))
 
 
 def ramp_result(kind: str = "backlash", **kw: object) -> RampResult:
