@@ -219,10 +219,20 @@ class OpcUaPlant:
         if cfg.username is not None:
             client.set_user(cfg.username)
             client.set_password(self._password or "")
+        refusal = _ServerRefusal()
         try:
-            await client.connect()
+            with refusal:
+                await client.connect()
         except ua.UaStatusCodeError as exc:
             raise session_error(ua.StatusCode(exc.code).name, cfg, sec) from None
+        except AssertionError:
+            # asyncua's answer to an OpenSecureChannel the server refused with an error
+            # status: the status itself went only to its log, which ``refusal`` read
+            with contextlib.suppress(Exception):
+                client.disconnect_socket()
+            raise session_error(
+                refusal.status or "BadSecurityChecksFailed", cfg, sec, stage="OpenSecureChannel"
+            ) from None
         except (OSError, TimeoutError, ua.UaError) as exc:
             raise PlantConnectionError(
                 f"{url}: the session could not be opened: {exc or type(exc).__name__}"
@@ -525,6 +535,36 @@ def _epoch(stamp: datetime.datetime | None) -> float | None:
     if stamp.tzinfo is None:
         stamp = stamp.replace(tzinfo=datetime.UTC)
     return stamp.timestamp()
+
+
+class _ServerRefusal(logging.Handler):
+    """Reads the status of a refused request from asyncua's client log while connecting.
+
+    When a server answers OpenSecureChannel with an error status (node-opcua does
+    so for a client certificate it does not trust), asyncua logs "Got error status
+    from server" with the status and then fails with a bare AssertionError; this
+    handler keeps the status's name for the message.
+    """
+
+    _LOGGER = "asyncua.client.ua_client"
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.status: str | None = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        for arg in record.args if isinstance(record.args, tuple) else ():
+            code = getattr(arg, "code", None)
+            if isinstance(code, int) and self.status is None:
+                with contextlib.suppress(Exception):
+                    self.status = ua.StatusCode(code).name
+
+    def __enter__(self) -> _ServerRefusal:
+        logging.getLogger(self._LOGGER).addHandler(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        logging.getLogger(self._LOGGER).removeHandler(self)
 
 
 def _check_endpoint(

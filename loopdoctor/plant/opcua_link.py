@@ -315,8 +315,15 @@ class LinkBook:
             return LinkStats(**self._stats)
 
 
-def session_error(name: str, cfg: OpcUaPlantConfig, sec: SecuritySettings | None) -> PlantError:
-    """The error for a session refused with status ``name``."""
+def session_error(
+    name: str, cfg: OpcUaPlantConfig, sec: SecuritySettings | None, *, stage: str = "session"
+) -> PlantError:
+    """The error for a session (or, ``stage``, a secure channel) refused with status ``name``.
+
+    A secure channel refused with a security-check status is, in practice, a
+    client certificate the server does not trust (OPC 10000-4 §5.5.2: servers
+    need not say why, and many answer BadSecurityChecksFailed).
+    """
     if name in _LOGIN_REJECTED:
         who = f"as user '{cfg.username}'" if cfg.username else "anonymously (no plant.username)"
         why = "wrong user name or password" if cfg.username else "the server wants a login"
@@ -327,6 +334,7 @@ def session_error(name: str, cfg: OpcUaPlantConfig, sec: SecuritySettings | None
         fp = certificate_fingerprint(load_certificate(sec.certificate))
         return PlantAuthError(
             f"{cfg.endpoint}: the server rejected the client certificate {sec.certificate} "
-            f"({name}; SHA-256 {fp}); the server's administrator must trust it"
+            f"({name} at {stage}; SHA-256 {fp}); the server's administrator must trust this "
+            f"certificate (application URI {sec.application_uri or 'urn:loopdoctor:client'})"
         )
     return PlantConnectionError(f"{cfg.endpoint}: the session could not be opened ({name})")

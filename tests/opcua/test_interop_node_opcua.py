@@ -10,6 +10,7 @@ npm packages are missing, unless ``LOOPDOCTOR_REQUIRE_NODE`` is set (CI).
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import os
@@ -17,6 +18,7 @@ import shutil
 import subprocess
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -122,10 +124,9 @@ SPEED = 10.0
 NODE_PASSWORD = "node-plant-password-for-tests"
 
 
-@pytest.fixture(scope="module")
-def node_plant(tmp_path_factory: pytest.TempPathFactory) -> Any:
-    """A node-opcua server simulating a first-order loop; yields (loop-file text, root)."""
-    root = tmp_path_factory.mktemp("node-plant")
+@contextlib.contextmanager
+def _node_plant(root: Path, *, trust_client: bool) -> Iterator[str]:
+    """A node-opcua server simulating a first-order loop; yields the client's loop file."""
     server_uri = "urn:loopdoctor:interop:node-opcua-server"
     make_certificate(
         root / "srv.der",
@@ -150,7 +151,7 @@ def node_plant(tmp_path_factory: pytest.TempPathFactory) -> Any:
         "application_uri": server_uri,
         "cert": str(root / "srv.pem"),
         "key": str(root / "srv-key.pem"),
-        "trusted": [str(root / "cli.der")],
+        "trusted": [str(root / "cli.der")] if trust_client else [],
         "user": "engineer",
         "password": NODE_PASSWORD,
         "sample_time": 1.0,
@@ -198,7 +199,7 @@ estimated_time_constant = 15.0
 output_limits = [0.0, 100.0]
 """
     try:
-        yield loop, root
+        yield loop
     finally:
         proc.terminate()
         try:
@@ -207,12 +208,17 @@ output_limits = [0.0, 100.0]
             proc.kill()
 
 
-def test_commission_against_a_node_opcua_server(node_plant: Any) -> None:
-    """The whole installation over another stack: the model it finds is the server's."""
-    loop, root = node_plant
+@pytest.fixture(scope="module")
+def node_plant(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Path]]:
+    root = tmp_path_factory.mktemp("node-plant")
+    with _node_plant(root, trust_client=True) as loop:
+        yield loop, root
+
+
+def _commission(root: Path, loop: str) -> subprocess.CompletedProcess[str]:
     (root / "client.toml").write_text(loop)
     env = {**os.environ, "LOOPDOCTOR_TEST_NODE_PASSWORD": NODE_PASSWORD}
-    done = subprocess.run(
+    return subprocess.run(
         [
             sys.executable,
             "-m",
@@ -230,6 +236,27 @@ def test_commission_against_a_node_opcua_server(node_plant: Any) -> None:
         text=True,
         timeout=900,
     )
+
+
+def test_a_server_that_does_not_trust_our_certificate_gets_one_clear_message(
+    tmp_path: Path,
+) -> None:
+    """node-opcua refuses OpenSecureChannel; asyncua alone ends in a bare AssertionError."""
+    with _node_plant(tmp_path, trust_client=False) as loop:
+        done = _commission(tmp_path, loop)
+    assert done.returncode == 2, done.stdout[-2000:] + done.stderr[-2000:]
+    assert "Traceback" not in done.stderr
+    message = done.stderr.strip().splitlines()[-1]
+    assert "the server rejected the client certificate" in message
+    assert str(tmp_path / "cli.der") in message
+    assert "administrator must trust this certificate" in message
+    assert "at OpenSecureChannel" in message
+
+
+def test_commission_against_a_node_opcua_server(node_plant: Any) -> None:
+    """The whole installation over another stack: the model it finds is the server's."""
+    loop, root = node_plant
+    done = _commission(root, loop)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     result = json.loads((root / "result.json").read_text())
     assert result["outcome"] == "tuned", result["reason"]
