@@ -17,8 +17,6 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from scipy import optimize
-
 from loopdoctor.control.params import PIDParameters
 from loopdoctor.model import ProcessModel
 from loopdoctor.tuning.errors import TuningInputError
@@ -133,10 +131,10 @@ def effective_ultimate_point(
         x = math.sqrt((kp * ku) ** 2 - 1.0)
         T = x / wu
         L = (math.pi - math.atan(x)) / wu + h / 2
-        w2 = float(optimize.brentq(lambda w: w * L + math.atan(w * T) - math.pi, 1e-9 * wu, wu))
+        moved = ProcessModel.fopdt(kp, L, T).ultimate_point()
         return (
-            math.sqrt(1.0 + (w2 * T) ** 2) / kp,
-            2 * math.pi / w2,
+            moved.gain,
+            moved.period,
             (
                 f"ultimate point moved for the hold (h/2 = {h / 2:g} s more dead time; "
                 "FOPDT near ωu)"
