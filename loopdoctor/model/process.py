@@ -209,8 +209,12 @@ class ProcessModel:
 
     @classmethod
     def from_config(cls, config: ProcessConfig) -> ProcessModel:
-        """The process of a loop file (``[plant.process]``), bias and balance ignored."""
-        integrating = bool(getattr(config, "integrating", False))
+        """The process of a loop file (``[plant.process]``), bias and balance ignored.
+
+        An integrating process (``integrating = true``) is gain·G(s)/s with the
+        gain in units of y per s per %; its input is then w − balance.
+        """
+        integrating = config.integrating
         if config.time_constants is not None:
             return cls.from_time_constants(
                 config.gain,

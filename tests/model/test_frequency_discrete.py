@@ -200,3 +200,36 @@ def test_impulse_response_is_the_derivative_of_the_step() -> None:
     want = (np.exp(-tau / 2.0) - np.exp(-tau / 0.5)) / 1.5
     want[t < 1.0] = 0.0
     assert_allclose(g.impulse_response(t), want, atol=1e-12)
+
+
+def test_from_config_of_an_integrating_process() -> None:
+    # a level: 0.02 %/s per % through a 5 s lag and a 3 s dead time
+    cfg = ProcessConfig(
+        gain=0.02, delay=3.0, time_constants=(5.0,), bias=50.0, integrating=True, balance=45.0
+    )
+    g = ProcessModel.from_config(cfg)
+    assert g.integrating and g.integrating_gain == 0.02 and g.static_gain is None
+    w = optimize.brentq(lambda x: 3.0 * x + math.atan(5.0 * x) - math.pi / 2, 1e-9, math.pi / 6)
+    u = g.ultimate_point()
+    assert u.frequency == pytest.approx(w, rel=1e-10)
+    assert u.gain == pytest.approx(w * math.sqrt(1 + 25.0 * w * w) / 0.02, rel=1e-10)
+    # a unit step of w − balance: the slope reaches 0.02 per s after the delay and lag
+    d = g.discretise(0.5)
+    y = d.simulate(np.ones(400))
+    assert (y[-1] - y[-2]) / 0.5 == pytest.approx(0.02, rel=1e-9)
+    polynomial = ProcessModel.from_config(
+        ProcessConfig(gain=0.02, delay=3.0, num=(1.0,), den=(5.0, 1.0), integrating=True)
+    )
+    assert_allclose(polynomial.frequency_response([0.1, 1.0]), g.frequency_response([0.1, 1.0]))
+
+
+def test_lags_constructor_and_time_constants() -> None:
+    g = ProcessModel.lags(2.0, 1.0, 3.0, 4)
+    assert g.lag_time_constants == pytest.approx((3.0,) * 4, rel=1e-15)
+    assert g.zero_time_constants == ()
+    w = np.array([0.05, 0.3])
+    assert_allclose(g.frequency_response(w), 2.0 * np.exp(-1j * w) / (1 + 3j * w) ** 4, rtol=1e-12)
+    with pytest.raises(ModelInputError, match="complex"):
+        _ = ProcessModel.underdamped(1.0, 0.0, 2.0, 0.5).lag_time_constants
+    # a zero time constant Z = 0 is the factor 1
+    assert ProcessModel.from_time_constants(1.0, 0.0, (2.0,), (0.0,)).zeros == ()
