@@ -59,9 +59,10 @@ def register(sub: Any) -> None:
     p.add_argument("--speed", default="1", metavar="X", help="times real time (default: 1)")
     p.add_argument(
         "--pki",
-        default="loopdoctor-pki",
+        default=None,
         metavar="DIR",
-        help="certificate directory (default: %(default)s)",
+        help="certificate directory (default: $XDG_STATE_HOME/loopdoctor/pki, else "
+        "~/.local/state/loopdoctor/pki)",
     )
     p.add_argument("--allow-insecure", action="store_true", help="also offer security mode None")
     p.add_argument(
@@ -91,6 +92,7 @@ def _speed(text: str) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
+    from loopdoctor.plant.certs import default_pki_dir
     from loopdoctor.plant.opcua_server import PlantServer, PlantServerSettings
 
     speed = _speed(args.speed)
@@ -98,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     settings = PlantServerSettings(
         endpoint=args.endpoint,
         speed=speed,
-        pki=Path(args.pki),
+        pki=Path(args.pki) if args.pki else default_pki_dir(),
         username=os.environ.get(USER_ENV) or "engineer",
         password=os.environ.get(PASSWORD_ENV) or None,
         allow_insecure=args.allow_insecure,

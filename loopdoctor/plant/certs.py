@@ -44,6 +44,7 @@ __all__ = [
     "SecuritySettings",
     "application_uri",
     "certificate_fingerprint",
+    "default_pki_dir",
     "first_der",
     "load_certificate",
     "make_certificate",
@@ -341,6 +342,18 @@ class Pki:
     def security_string(self, mode: str = "SignAndEncrypt") -> str:
         """The loop file's ``plant.security`` for the generated client certificate."""
         return f"Basic256Sha256,{mode},{self.client_cert},{self.client_key},{self.server_cert}"
+
+
+def default_pki_dir() -> Path:
+    """The plant-server's certificate directory when none is given: the user's state directory.
+
+    ``$XDG_STATE_HOME/loopdoctor/pki``, or ``~/.local/state/loopdoctor/pki``
+    (XDG Base Directory Specification): private keys do not belong next to a
+    checkout or in the working directory.
+    """
+    state = os.environ.get("XDG_STATE_HOME")
+    base = Path(state) if state and Path(state).is_absolute() else Path.home() / ".local" / "state"
+    return base / "loopdoctor" / "pki"
 
 
 def prepare_pki(root: str | Path, *, hostnames: tuple[str, ...] = ()) -> Pki:

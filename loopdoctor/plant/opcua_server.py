@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import datetime
 import hashlib
 import hmac
@@ -64,6 +65,7 @@ from loopdoctor.plant.certs import (
     SERVER_URI,
     Pki,
     certificate_fingerprint,
+    default_pki_dir,
     prepare_pki,
 )
 from loopdoctor.plant.simulated import SimulatedPlant
@@ -143,7 +145,7 @@ class PlantServerSettings:
 
     endpoint: str = "opc.tcp://127.0.0.1:4840"
     speed: float = 1.0
-    pki: Path = Path("loopdoctor-pki")
+    pki: Path = dataclasses.field(default_factory=default_pki_dir)
     username: str = "engineer"
     password: str | None = None
     allow_insecure: bool = False
