@@ -28,6 +28,7 @@ COMMANDS: tuple[str, ...] = (
     "sessions",
     "serve",
     "plant_server",
+    "certificate",
     "assess",
 )
 
