@@ -263,14 +263,18 @@ class ProcessModel:
     def lag_time_constants(self) -> tuple[float, ...]:
         """−1/p for each pole, s, in the order given; the model must have real poles only.
 
+        Unlike :attr:`time_constants` (None then), complex poles are an error here:
+        for code that builds only real-pole models (the analysis fits).
+
         Raises
         ------
         ModelInputError
             When a pole is complex.
         """
-        if any(abs(p.imag) > 0 for p in self.poles):
+        real, pairs = split_roots(self.poles)
+        if pairs:
             raise ModelInputError("poles", list(self.poles), "has complex poles, no time constants")
-        return tuple(-1.0 / p.real for p in self.poles)
+        return tuple(-1.0 / p for p in real)
 
     @property
     def zero_time_constants(self) -> tuple[float, ...]:
@@ -281,9 +285,10 @@ class ProcessModel:
         ModelInputError
             When a zero is complex.
         """
-        if any(abs(z.imag) > 0 for z in self.zeros):
+        real, pairs = split_roots(self.zeros)
+        if pairs:
             raise ModelInputError("zeros", list(self.zeros), "has complex zeros")
-        return tuple(-1.0 / z.real for z in self.zeros)
+        return tuple(-1.0 / z for z in real)
 
     def time_scale(self) -> float:
         """Average residence time Tar = L + Σ(−1/p) − Σ(−1/z), s (Åström & Hägglund 1995).
