@@ -30,6 +30,9 @@ KNOWN_VIOLATIONS: dict[str, str] = {
     "loopdoctor.supervisor.core -> loopdoctor.runtime.scan": "task C: supervisor -> runtime",
     "loopdoctor.supervisor.data -> loopdoctor.runtime.scan": "task C: supervisor -> runtime",
     "loopdoctor.supervisor.safety -> loopdoctor.runtime.scan": "task C: supervisor -> runtime",
+    # The labelled-data generator runs the batch closed-loop simulator, which
+    # lives in the runtime (task A's one simulator); historian is below runtime.
+    "loopdoctor.historian.dataset -> loopdoctor.runtime.simulate": "task A: the batch simulator",
 }
 
 #: Layers named in the architecture that do not exist yet, with the work that creates them.

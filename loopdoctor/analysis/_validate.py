@@ -9,34 +9,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from loopdoctor.errors import InputError
+from loopdoctor.errors import AnalysisInputError
 
 __all__ = ["AnalysisInputError", "as_series", "check_finite", "check_positive"]
 
 FloatArray = NDArray[np.float64]
-
-
-class AnalysisInputError(InputError):
-    """An argument of an analysis function is impossible; the message names it.
-
-    Parameters
-    ----------
-    name
-        The argument's name, e.g. ``"sample_time"``.
-    value
-        The offending value (shortened for arrays).
-    allowed
-        What would have been accepted, for a person.
-    """
-
-    def __init__(self, name: str, value: Any, allowed: str) -> None:
-        self.name = name
-        self.value = value
-        self.allowed = allowed
-        shown = value
-        if isinstance(value, np.ndarray):
-            shown = f"array of shape {value.shape}"
-        super().__init__(f"argument '{name}' = {shown!r}: {allowed}")
 
 
 def check_positive(name: str, value: float) -> float:

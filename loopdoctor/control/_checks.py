@@ -9,7 +9,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from loopdoctor.errors import InputError, LoopdoctorError
+from loopdoctor.errors import ControlInputError, ControlStateError
 
 __all__ = [
     "ControlInputError",
@@ -30,34 +30,6 @@ __all__ = [
 
 JSONScalar = float | int | bool | str | None
 JSONValue = JSONScalar | Mapping[str, "JSONValue"]
-
-
-class ControlInputError(InputError):
-    """An argument of a real-time command (or a restored state) is impossible.
-
-    Parameters
-    ----------
-    name
-        The argument's (or state key's) name, e.g. ``"sample_time"``.
-    value
-        The offending value.
-    allowed
-        What would have been accepted, for a person.
-    """
-
-    def __init__(self, name: str, value: Any, allowed: str) -> None:
-        self.name = name
-        self.value = value
-        self.allowed = allowed
-        super().__init__(f"argument '{name}' = {value!r}: {allowed}")
-
-
-class ControlStateError(LoopdoctorError):
-    """A command that is impossible in the controller's present state.
-
-    For example ``set_relay_amplitude`` while no relay experiment runs, or going to
-    automatic before any valid measurement has been seen.
-    """
 
 
 def _as_float(name: str, value: Any) -> float:

@@ -27,7 +27,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
-from loopdoctor.errors import InputError
+from loopdoctor.errors import HistorianInputError
 from loopdoctor.monitor.assessment import LoopAssessment, assess_loop, assess_prepared
 from loopdoctor.monitor.quality import prepare_loop
 
@@ -44,10 +44,6 @@ REQUIRED_COLUMNS: tuple[str, ...] = ("loop", "time", "op")
 OPTIONAL_COLUMNS: tuple[str, ...] = ("pv", "sp")
 SUFFIXES: tuple[str, ...] = (".csv", ".parquet", ".pq")
 DEFAULT_LOOPS_PER_TASK = 200
-
-
-class HistorianInputError(InputError):
-    """A historian file is missing, unreadable or lacks a column."""
 
 
 FloatArray = NDArray[np.float64]

@@ -1,29 +1,7 @@
-"""The one error of the process model: a bad argument, named with its value and what is allowed."""
+"""The one error of the process model (defined in :mod:`loopdoctor.errors`, re-exported here)."""
 
 from __future__ import annotations
 
-from typing import Any
-
-from loopdoctor.errors import InputError
+from loopdoctor.errors import ModelInputError
 
 __all__ = ["ModelInputError"]
-
-
-class ModelInputError(InputError, ValueError):
-    """An argument of a process model is missing or impossible.
-
-    Parameters
-    ----------
-    name
-        The argument, e.g. ``"poles"``.
-    value
-        The offending value (``None`` for a missing one).
-    allowed
-        What would have been accepted, for a person.
-    """
-
-    def __init__(self, name: str, value: Any, allowed: str) -> None:
-        self.name = name
-        self.value = value
-        self.allowed = allowed
-        super().__init__(f"{name} = {value!r}: {allowed}")

@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable
 from typing import Protocol
 
 from loopdoctor.control.sample import ScanSample
+from loopdoctor.errors import SupervisorFailure
 from loopdoctor.plant.base import Plant
 from loopdoctor.runtime.clock import Clock, SimulatedClock
 
@@ -51,14 +52,6 @@ class Recorder(Protocol):
     """A consumer of samples: the session store, a publisher, a CSV writer."""
 
     def record(self, sample: ScanSample) -> None: ...
-
-
-class SupervisorFailure(Exception):
-    """The supervisor raised while handling a scan (the sample was recorded)."""
-
-    def __init__(self, error: Exception) -> None:
-        super().__init__(f"the supervisor failed: {error!r}")
-        self.error = error
 
 
 class ScanLoop:

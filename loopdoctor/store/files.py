@@ -8,7 +8,7 @@ import sqlite3
 from collections.abc import Callable
 from pathlib import Path
 
-from loopdoctor.errors import StoreError
+from loopdoctor.errors import ForeignDatabaseError, StoreError
 from loopdoctor.store.lock import WriterIdentity, current_writer, is_alive
 from loopdoctor.store.schema import APPLICATION_ID, SCHEMA_VERSION, migrate
 
@@ -25,10 +25,6 @@ __all__ = [
 ]
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
-
-
-class ForeignDatabaseError(StoreError):
-    """A well-formed SQLite database of another program (a listing leaves it out)."""
 
 
 def describe(exc: sqlite3.Error) -> str:

@@ -44,7 +44,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
-from loopdoctor.errors import LoopdoctorError, StoreError
+from loopdoctor.errors import BadValue, Conflict, ConsoleError, LoopdoctorError, StoreError
 from loopdoctor.loopfile import LoopFile, SimulatedPlantConfig
 from loopdoctor.runtime.clock import RealTimeClock
 from loopdoctor.supervisor.core import Supervisor
@@ -68,30 +68,6 @@ HOLD_TIME_SCALES = 10.0
 Phase = Literal["setup", "running", "holding", "finished"]
 
 Command = Callable[[Supervisor], None]
-
-
-class ConsoleError(Exception):
-    """An action the console refuses (the web layer maps it to an HTTP status)."""
-
-    status = 400
-
-
-class Conflict(ConsoleError):
-    """The action does not fit the present state (HTTP 409)."""
-
-    status = 409
-
-
-class BadValue(ConsoleError):
-    """A value is impossible (HTTP 422, with the field named)."""
-
-    status = 422
-
-    def __init__(self, field: str, value: Any, allowed: str) -> None:
-        self.field = field
-        self.value = value
-        self.allowed = allowed
-        super().__init__(f"{field} = {value!r}: {allowed}")
 
 
 class _StoppableClock(RealTimeClock):
