@@ -43,6 +43,7 @@ from loopdoctor.errors import LoopFileError
 
 __all__ = [
     "TUNING_RULES",
+    "ControllerNodesConfig",
     "EventConfig",
     "LoadConfig",
     "LoopFile",
@@ -176,6 +177,26 @@ class SimulatedPlantConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class ControllerNodesConfig:
+    """``[plant.controller]``: the plant's own PID, to which the installed loop is handed over.
+
+    Node ids of the controller's parameters (the loop file's PID form:
+    u = K·(b·r − y + (1/Ti)∫(r − y)dt − Td·dy_f/dt), times in ``time_unit``), its
+    setpoint, and its mode node with the values that mean automatic and manual.
+    """
+
+    k: str
+    ti: str
+    td: str | None
+    b: str | None
+    setpoint: str | None
+    mode: str
+    auto: str | int | bool
+    manual: str | int | bool
+    time_unit: Literal["s", "min"] = "s"
+
+
+@dataclass(frozen=True, slots=True)
 class OpcUaPlantConfig:
     """``[plant] type = "opcua"``: a real process over OPC UA."""
 
@@ -192,6 +213,7 @@ class OpcUaPlantConfig:
     link_loss_abort: float = 30.0
     sample_wait: float | None = None
     installed: str | None = None
+    controller: ControllerNodesConfig | None = None
     type: Literal["opcua"] = "opcua"
 
 
@@ -572,6 +594,9 @@ def _opcua(t: _Table, h: float) -> OpcUaPlantConfig:
     for key, maybe in optional_nodes:
         if maybe is not None and not re.match(r"^(ns=\d+;)?[isgb]=.+$", maybe):
             raise LoopFileError(f"plant.{key}", maybe, 'a node id such as "ns=2;s=Loop1.Installed"')
+    controller = None
+    if t.has("controller"):
+        controller = _controller_nodes(_Table("plant.controller", t.raw("controller")))
     t.finish(
         (
             "type",
@@ -588,6 +613,7 @@ def _opcua(t: _Table, h: float) -> OpcUaPlantConfig:
             "link_loss_abort",
             "sample_wait",
             "installed",
+            "controller",
         )
     )
     return OpcUaPlantConfig(
@@ -604,6 +630,54 @@ def _opcua(t: _Table, h: float) -> OpcUaPlantConfig:
         link_loss_abort=link_loss_abort,
         sample_wait=sample_wait,
         installed=installed,
+        controller=controller,
+    )
+
+
+_NODE_ID = r"^(ns=\d+;)?[isgb]=.+$"
+
+
+def _mode_value(key: str, v: Any) -> str | int | bool:
+    if isinstance(v, bool | str) or (isinstance(v, int) and not isinstance(v, bool)):
+        return v
+    raise LoopFileError(key, v, "the value the mode node takes: a string, an integer or a boolean")
+
+
+def _controller_nodes(t: _Table) -> ControllerNodesConfig:
+    def node(k: str, required: bool) -> str | None:
+        if required:
+            text: str | None = t.need(k, _string, 'a node id such as "ns=2;s=Loop1.PID.K"')
+        else:
+            text = t.opt(k, _string)
+        if text is not None and not re.match(_NODE_ID, text):
+            raise LoopFileError(t.key(k), text, 'a node id such as "ns=2;s=Loop1.PID.K"')
+        return text
+
+    k, ti, mode = node("k", True), node("ti", True), node("mode", True)
+    td, b, setpoint = node("td", False), node("b", False), node("setpoint", False)
+    auto = t.need("auto", _mode_value, 'the value of the mode node for automatic, e.g. "auto"')
+    manual = t.need("manual", _mode_value, 'the value of the mode node for manual, e.g. "manual"')
+    if type(auto) is not type(manual) or auto == manual:
+        raise LoopFileError(
+            "plant.controller.manual",
+            manual,
+            f"a value of the same type as plant.controller.auto ({auto!r}) and different from it",
+        )
+    unit = t.get("time_unit", _string, "s")
+    if unit not in ("s", "min"):
+        raise LoopFileError("plant.controller.time_unit", unit, 'one of "s", "min"')
+    t.finish(("k", "ti", "td", "b", "setpoint", "mode", "auto", "manual", "time_unit"))
+    assert k is not None and ti is not None and mode is not None
+    return ControllerNodesConfig(
+        k=k,
+        ti=ti,
+        td=td,
+        b=b,
+        setpoint=setpoint,
+        mode=mode,
+        auto=auto,
+        manual=manual,
+        time_unit="min" if unit == "min" else "s",
     )
 
 

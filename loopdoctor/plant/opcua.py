@@ -56,20 +56,16 @@ import sys
 import threading
 from typing import TYPE_CHECKING, Any
 
-from cryptography import x509
-from cryptography.hazmat.primitives.serialization import Encoding
-
 from loopdoctor.errors import LoopFileError, PlantAuthError, PlantConnectionError, PlantError
 from loopdoctor.loopfile import OpcUaPlantConfig
 from loopdoctor.plant.base import Measurement, SampleStatus
 from loopdoctor.plant.certs import (
     SecuritySettings,
-    certificate_fingerprint,
-    first_der,
-    load_certificate,
     parse_security,
 )
+from loopdoctor.plant.handover import HandOver, check_controller_nodes, hand_over
 from loopdoctor.plant.opcua_link import LinkBook, LinkEvent, LinkStats, session_error
+from loopdoctor.plant.opcua_security import ServerRefusal, check_endpoint
 
 if TYPE_CHECKING:  # asyncua's annotations are partial (NewTypes, implicit re-exports): Any here
     Client: Any
@@ -196,7 +192,7 @@ class OpcUaPlant:
             raise PlantConnectionError(
                 f"cannot reach the OPC UA server at {url}: {exc or type(exc).__name__}"
             ) from None
-        self._server_der = _check_endpoint(endpoints, sec, url, self._server_der)
+        self._server_der = check_endpoint(endpoints, sec, url, self._server_der)
         self._generation += 1
         generation = self._generation
         client = Client(url, timeout=cfg.timeout, watchdog_intervall=min(1.0, cfg.timeout / 4))
@@ -219,7 +215,7 @@ class OpcUaPlant:
         if cfg.username is not None:
             client.set_user(cfg.username)
             client.set_password(self._password or "")
-        refusal = _ServerRefusal()
+        refusal = ServerRefusal()
         try:
             with refusal:
                 await client.connect()
@@ -239,6 +235,8 @@ class OpcUaPlant:
             ) from None
         try:
             await self._check_nodes(client)
+            if first and cfg.controller is not None:
+                await check_controller_nodes(client, cfg.controller)
             await self._subscribe(client, generation)
             held = await self._read_op(client)
         except BaseException:
@@ -468,6 +466,26 @@ class OpcUaPlant:
         except Exception as exc:  # the plant's own business; a lost link is seen elsewhere
             _log.warning("could not write %s: %r", self._installed_node, exc)
 
+    def hand_over(
+        self, K: float, Ti: float | None, Td: float, b: float, r: float
+    ) -> HandOver | None:
+        """Hand the loop to the plant's controller (``[plant.controller]``); None without one.
+
+        Once the last OP is written: :func:`loopdoctor.plant.handover.hand_over`.
+        """
+        cfg = self.config.controller
+        if cfg is None:
+            return None
+        self.book.wait_written(min(self.config.timeout, 2.0))
+        client = self._client
+        if client is None or self._thread is None or not self.link_ok:
+            return HandOver(False, reason="not handed over: the link to the plant is down")
+        fut = asyncio.run_coroutine_threadsafe(hand_over(client, cfg, K, Ti, Td, b, r), self._loop)
+        try:
+            return fut.result(self.config.timeout * 12 + 5.0)
+        except Exception as exc:
+            return HandOver(False, reason=f"not handed over: {exc or type(exc).__name__}")
+
     def close(self) -> None:
         """Send the last OP if it is still pending, then disconnect; idempotent."""
         if self._thread is None or self._closing:
@@ -535,78 +553,6 @@ def _epoch(stamp: datetime.datetime | None) -> float | None:
     if stamp.tzinfo is None:
         stamp = stamp.replace(tzinfo=datetime.UTC)
     return stamp.timestamp()
-
-
-class _ServerRefusal(logging.Handler):
-    """Reads the status of a refused request from asyncua's client log while connecting.
-
-    When a server answers OpenSecureChannel with an error status (node-opcua does
-    so for a client certificate it does not trust), asyncua logs "Got error status
-    from server" with the status and then fails with a bare AssertionError; this
-    handler keeps the status's name for the message.
-    """
-
-    _LOGGER = "asyncua.client.ua_client"
-
-    def __init__(self) -> None:
-        super().__init__(logging.ERROR)
-        self.status: str | None = None
-
-    def emit(self, record: logging.LogRecord) -> None:
-        for arg in record.args if isinstance(record.args, tuple) else ():
-            code = getattr(arg, "code", None)
-            if isinstance(code, int) and self.status is None:
-                with contextlib.suppress(Exception):
-                    self.status = ua.StatusCode(code).name
-
-    def __enter__(self) -> _ServerRefusal:
-        logging.getLogger(self._LOGGER).addHandler(self)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        logging.getLogger(self._LOGGER).removeHandler(self)
-
-
-def _check_endpoint(
-    endpoints: list[Any], sec: SecuritySettings | None, url: str, pinned: bytes | None
-) -> bytes | None:
-    """The server certificate (DER) of the endpoint we want; PlantAuthError if none fits.
-
-    The certificate must be the one of ``sec.server_certificate``, or else the
-    one ``pinned`` at the first connection.
-    """
-    name = sec.policy if sec is not None else "None"
-    policy_uri = getattr(security_policies, f"SecurityPolicy{name}").URI
-    mode = sec.mode if sec is not None else "None_"
-    offered = set()
-    chosen = None
-    for e in endpoints:
-        e_mode = e.SecurityMode.name
-        offered.add(f"{str(e.SecurityPolicyUri).rpartition('#')[2]}/{e_mode.rstrip('_')}")
-        if e.SecurityPolicyUri == policy_uri and e_mode == mode:
-            chosen = e
-    if chosen is None:
-        want = "no security" if sec is None else f"{name}/{mode}"
-        hint = "; set plant.security" if sec is None else ""
-        raise PlantAuthError(
-            f"{url} offers no endpoint with {want}; it offers: {', '.join(sorted(offered))}{hint}"
-        )
-    if sec is None:
-        return None
-    der = first_der(bytes(chosen.ServerCertificate or b""))
-    if sec.server_certificate is not None:
-        expected = load_certificate(sec.server_certificate)
-        if der != expected.public_bytes(Encoding.DER):
-            seen = certificate_fingerprint(x509.load_der_x509_certificate(der)) if der else "none"
-            raise PlantAuthError(
-                f"{url}: the server's certificate (SHA-256 {seen}) is not the trusted one in "
-                f"{sec.server_certificate} (SHA-256 {certificate_fingerprint(expected)})"
-            )
-    elif pinned is not None and der != pinned:
-        raise PlantAuthError(
-            f"{url}: the server presents another certificate than at the first connection"
-        )
-    return der
 
 
 def quiet_asyncua() -> None:

@@ -68,6 +68,7 @@ from loopdoctor.plant.certs import (
     default_pki_dir,
     prepare_pki,
 )
+from loopdoctor.plant.opcua_security import refuse_sessions_over_none
 from loopdoctor.plant.simulated import SimulatedPlant
 
 if TYPE_CHECKING:  # asyncua's annotations are partial (NewTypes, implicit re-exports): Any here
@@ -76,8 +77,6 @@ if TYPE_CHECKING:  # asyncua's annotations are partial (NewTypes, implicit re-ex
     Server: Any
     ServiceError: Any
     TrustStore: Any
-    CryptographyNone: Any
-    SecurityPolicyNone: Any
     User: Any
     UserRole: Any
     ua: Any
@@ -85,7 +84,6 @@ else:
     from asyncua import Server, ua
     from asyncua.common.utils import ServiceError
     from asyncua.crypto.permission_rules import User, UserRole
-    from asyncua.crypto.security_policies import CryptographyNone, SecurityPolicyNone
     from asyncua.crypto.truststore import TrustStore
     from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 
@@ -184,80 +182,6 @@ class _Users:
         return User(role=UserRole.User, name=username)
 
 
-class _OpenSecureChannelOnly(CryptographyNone):  # type: ignore[misc]
-    """The asymmetric "cryptography" of a discovery-only None channel.
-
-    Over security policy None asyncua uses it to sign and verify exactly one
-    OpenSecureChannel message each way (with nothing); its next use is the
-    server's signature in CreateSession or its check of the client's signature
-    in ActivateSession, both refused with BadSecurityPolicyRejected. A renewal
-    of the channel is refused too: discovery needs none.
-    """
-
-    def __init__(self) -> None:
-        super().__init__()
-        self._signed = 0
-        self._verified = 0
-
-    def signature(self, data: bytes) -> bytes:
-        self._signed += 1
-        if self._signed > 1:
-            _refused("CreateSession")
-        return super().signature(data)  # type: ignore[no-any-return]
-
-    def verify(self, data: bytes, signature: bytes) -> None:
-        self._verified += 1
-        if self._verified > 1:
-            _refused("ActivateSession")
-        super().verify(data, signature)
-
-
-def _refused(service: str) -> None:
-    _log.warning(
-        "%s over security policy None refused: None is for discovery only here "
-        "(GetEndpoints, FindServers); use one of the offered secure endpoints",
-        service,
-    )
-    raise ServiceError(ua.StatusCodes.BadSecurityPolicyRejected)
-
-
-class _DiscoveryOnlyNone:
-    """A policy factory for channels with security policy None, when None is not offered.
-
-    A client asks for the endpoints over a None channel, and so GetEndpoints and
-    FindServers must work there; asyncua then also lets the client create and
-    activate a session on that channel, even though no None endpoint is offered
-    (no signature, no encryption, the password in clear text, OP writable).
-    Listed among the server's policy factories, this one makes None channels
-    whose asymmetric cryptography refuses the session services
-    (:class:`_OpenSecureChannelOnly`).
-    """
-
-    def __init__(self, factories: list[Any]) -> None:
-        self._factories = factories
-
-    def matches(self, uri: str, mode: Any = None) -> bool:
-        offered = any(uri == f.cls.URI for f in self._factories if f is not self)
-        return bool(uri == SecurityPolicyNone.URI) and not offered
-
-    def create(self, peer_certificate: Any) -> Any:
-        policy = SecurityPolicyNone(peer_certificate)
-        policy.asymmetric_cryptography = _OpenSecureChannelOnly()
-        return policy
-
-
-def _refuse_sessions_over_none(server: Server) -> None:
-    """Make ``server`` refuse sessions over security policy None (:class:`_DiscoveryOnlyNone`).
-
-    The factory goes into the list that ``Server.start`` fills and hands, as
-    the same list, to every connection; it is there before the first connection.
-    """
-    factories = getattr(server, "_policies", None)
-    if not isinstance(factories, list):  # asyncua changed: fail closed, never serve open
-        raise RuntimeError("this asyncua cannot be made to refuse security policy None")
-    factories.append(_DiscoveryOnlyNone(factories))
-
-
 class PlantServer:
     """A simulated plant behind an OPC UA server (asyncio; see the module docstring).
 
@@ -330,7 +254,7 @@ class PlantServer:
         policies = list(_SECURE)
         if s.allow_insecure:
             policies.insert(0, ua.SecurityPolicyType.NoSecurity)
-        _refuse_sessions_over_none(server)
+        refuse_sessions_over_none(server)
         server.set_security_policy(policies)
         tokens: list[type] = [ua.UserNameIdentityToken]
         if users.anonymous:
