@@ -182,6 +182,28 @@ class _Users:
         return User(role=UserRole.User, name=username)
 
 
+def _write_node_by_node(server: Server) -> None:
+    """Give each node of a Write request its own status, as OPC 10000-4 §5.10.4 asks.
+
+    asyncua fails the whole request when one value setter refuses its value (a
+    NaN for OP, say): the other nodes of the request are then not written, and
+    the client cannot tell which one was wrong.
+    """
+    service = server.iserver.attribute_service
+    write_all = service.write
+
+    async def write(params: Any, *args: Any, **kwargs: Any) -> list[Any]:
+        results: list[Any] = []
+        for item in params.NodesToWrite:
+            try:
+                results.extend(await write_all(ua.WriteParameters([item]), *args, **kwargs))
+            except ServiceError as exc:
+                results.append(ua.StatusCode(exc.code))
+        return results
+
+    service.write = write
+
+
 class PlantServer:
     """A simulated plant behind an OPC UA server (asyncio; see the module docstring).
 
@@ -242,6 +264,9 @@ class PlantServer:
     async def start(self) -> None:
         """Restore the state file if there is one, start the server and the pacing."""
         self._load_state()
+        # asyncua's trust store logs a traceback for each certificate it does not trust;
+        # _validate_client says it in one line, with what to do
+        logging.getLogger("asyncuagds.validate").setLevel(logging.CRITICAL)
         s = self.settings
         users = _Users(s.username, s.password, anonymous=s.allow_insecure and s.password is None)
         server = Server(user_manager=users)
@@ -340,6 +365,7 @@ class PlantServer:
             self._ids[name] = nid
         server.set_attribute_value_setter(self._ids["OP"], self._set_op)
         server.set_attribute_value_setter(self._ids["Installed"], self._set_installed)
+        _write_node_by_node(server)
 
     def _set_op(self, node: Any, attr: ua.AttributeIds, dv: ua.DataValue) -> None:
         value = dv.Value.Value if dv.Value is not None else None
@@ -348,7 +374,11 @@ class PlantServer:
         if not math.isfinite(value):
             raise ServiceError(ua.StatusCodes.BadOutOfRange)
         attval = node.attributes[attr]
-        attval.value = dv
+        now = datetime.datetime.now(datetime.UTC)
+        # a client's write carries no source time: the plant took the value now
+        attval.value = dataclasses.replace(
+            dv, SourceTimestamp=dv.SourceTimestamp or now, ServerTimestamp=now
+        )
         attval.value_callback = None
         self.op = float(value)
         self._writes += 1

@@ -162,7 +162,10 @@ def test_wrong_password(
     assert info.value.exit_code == 2
 
 
-def test_untrusted_client_certificate(free_server: BackgroundPlantServer, tmp_path: Path) -> None:
+def test_untrusted_client_certificate(
+    free_server: BackgroundPlantServer, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.DEBUG)
     cert, key = tmp_path / "stranger.der", tmp_path / "stranger.pem"
     make_certificate(cert, key, common_name="stranger", uri="urn:stranger", role="client")
     pki = free_server.server.pki
@@ -174,6 +177,13 @@ def test_untrusted_client_certificate(free_server: BackgroundPlantServer, tmp_pa
     assert "BadCertificateUntrusted" in message
     assert info.value.exit_code == 2
     assert list(pki.rejected.glob("*.der")), "the server keeps the rejected certificate"
+    server_side = [
+        r
+        for r in caplog.records
+        if r.name.startswith(("asyncuagds", "loopdoctor.plant.opcua_server"))
+    ]
+    assert any("to trust it, move" in r.getMessage() for r in server_side)
+    assert not [r for r in server_side if r.exc_info], "one line, no traceback, per rejection"
 
 
 def test_not_the_trusted_server_certificate(
@@ -388,3 +398,44 @@ def test_commission_refused_exits_2_with_a_clear_message(
     assert expected in err
     assert err.startswith("loopdoctor commission: error: ")
     assert len(err.strip().splitlines()) == 1  # one clear line, no traceback
+
+
+def test_a_write_request_gives_each_node_its_own_status(
+    free_server: BackgroundPlantServer,
+) -> None:
+    """A NaN for OP is refused (BadOutOfRange) without failing the other node of the request;
+    a written OP carries a source time."""
+    from asyncua import Client, ua
+
+    srv = free_server.server
+    pki = srv.pki
+
+    async def main() -> tuple[list[str], Any, float]:
+        client = Client(srv.settings.endpoint, timeout=4)
+        await client.set_security_string(
+            f"Basic256Sha256,SignAndEncrypt,{pki.client_cert},{pki.client_key},{pki.server_cert}"
+        )
+        client.application_uri = "urn:loopdoctor:client"
+        client.set_user("engineer")
+        client.set_password(PASSWORD)
+        async with client:
+            op, sample = client.get_node(srv.node_id("OP")), client.get_node(srv.node_id("Sample"))
+            params = ua.WriteParameters()
+            for node, value in (
+                (op, ua.Variant(math.nan, ua.VariantType.Double)),
+                (sample, ua.Variant(3, ua.VariantType.Int64)),
+            ):
+                item = ua.WriteValue()
+                item.NodeId, item.AttributeId = node.nodeid, ua.AttributeIds.Value
+                item.Value = ua.DataValue(value)
+                params.NodesToWrite.append(item)
+            statuses = [r.name for r in await client.uaclient.write(params)]
+            await op.write_value(ua.DataValue(ua.Variant(41.0, ua.VariantType.Double)))
+            dv = await op.read_data_value()
+            return statuses, dv.SourceTimestamp, dv.Value.Value
+
+    statuses, source_time, value = asyncio.run(main())
+    assert statuses == ["BadOutOfRange", "BadUserAccessDenied"]
+    assert value == 41.0
+    assert source_time is not None
+    assert abs(source_time.timestamp() - time.time()) < 30
