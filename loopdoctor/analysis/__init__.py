@@ -1,11 +1,11 @@
 """Analysis of recorded experiments: pure functions from data to frozen results.
 
-No I/O, no clocks (ARCHITECTURE.md).  Inputs are numpy arrays sampled at h —
+No I/O, no clocks (docs/ARCHITECTURE.md).  Inputs are numpy arrays sampled at h —
 t (s), y (process variable), u (control signal, %), r (setpoint) — plus what the
 procedure knows (noise, step instants, estimates, earlier results).  y[k] is
 measured at t[k] before u[k] is applied and held for one period.
 
-Modules (the installation procedure's steps, issue 4):
+Modules (the steps of the installation procedure):
 
 - :mod:`~loopdoctor.analysis.noise` — noise and stationarity (step 1)
 - :mod:`~loopdoctor.analysis.step` — step sizes, one step, the four-step series (step 2)
@@ -13,7 +13,7 @@ Modules (the installation procedure's steps, issue 4):
 - :mod:`~loopdoctor.analysis.relay` — relay hysteresis, amplitude, convergence, Ku/Tu (step 5)
 - :mod:`~loopdoctor.analysis.setpoint` — the closed-loop setpoint step (step 6)
 - :mod:`~loopdoctor.analysis.fit` — FOPDT/SOPDT fits to all open-loop data
-- :mod:`~loopdoctor.analysis.detectors` — sensor-fault and load-disturbance detectors
+- :mod:`~loopdoctor.analysis.detectors` — the sensor-fault detector of the safety net
 - :mod:`~loopdoctor.analysis.valve` — the valve models
 
 The process models the analysis fits and simulates are
@@ -23,7 +23,7 @@ Bad arguments raise :class:`AnalysisInputError` (an ``InputError``: exit code 2)
 """
 
 from loopdoctor.analysis._validate import AnalysisInputError
-from loopdoctor.analysis.detectors import LoadCheck, LoadDisturbanceDetector, SensorFaultDetector
+from loopdoctor.analysis.detectors import SensorFaultDetector
 from loopdoctor.analysis.fit import STRUCTURES, Experiment, ModelFit, fit_model
 from loopdoctor.analysis.noise import (
     NoiseEstimate,
@@ -70,8 +70,6 @@ __all__ = [
     "STRUCTURES",
     "AnalysisInputError",
     "Experiment",
-    "LoadCheck",
-    "LoadDisturbanceDetector",
     "ModelFit",
     "NoiseEstimate",
     "RampDesign",

@@ -2,19 +2,13 @@
 
 * :class:`SensorFaultDetector` — NaN, bad status, a value frozen where noise is
   expected, a spike far outside the noise that u cannot explain.
-* :class:`LoadDisturbanceDetector` — during open-loop experiments, a drift or
-  jump of y that the known u cannot explain: y is compared with a model's
-  prediction from u (the operator's crude estimates before the step tests, the
-  step-test model after), and a sustained residual well beyond the noise and
-  the model's uncertainty raises the alarm.
 
-Both are pure state machines: no clock, no I/O; the caller feeds samples.
+A pure state machine: no clock, no I/O; the caller feeds samples.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from loopdoctor.analysis._validate import (
     AnalysisInputError,
@@ -22,9 +16,8 @@ from loopdoctor.analysis._validate import (
     check_nonnegative,
     check_positive,
 )
-from loopdoctor.model import DiscreteStepper, ProcessModel
 
-__all__ = ["LoadCheck", "LoadDisturbanceDetector", "SensorFaultDetector"]
+__all__ = ["SensorFaultDetector"]
 
 
 def _phi(tau: float, h: float) -> float:
@@ -169,139 +162,3 @@ class SensorFaultDetector:
         self._prev = None
         self._same = 0
         self._jump_from = None
-
-
-@dataclass(frozen=True, slots=True)
-class LoadCheck:
-    """One sample's verdict of the load-disturbance detector.
-
-    Attributes
-    ----------
-    alarm
-        True while a sustained unexplained residual is seen.
-    residual
-        y − prediction, units of y.
-    filtered_residual
-        The residual low-pass filtered over the detector's time constant.
-    threshold
-        The filtered residual's allowed size now, units of y.
-    """
-
-    alarm: bool
-    residual: float
-    filtered_residual: float
-    threshold: float
-
-
-class LoadDisturbanceDetector:
-    """A load disturbance during open-loop experiments, one sample at a time.
-
-    The residual r = y − ŷ, ŷ the model's response to the applied u, is low-pass
-    filtered over T_f = max(L + ΣT, 5·τ_noise, 5·h)/2; the alarm rises when
-    |r_f| exceeds ``n_sigma`` standard deviations of the filtered noise plus
-    ``model_uncertainty`` times the recent size of the predicted response, for
-    T_f in a row.  So the experiments' own responses, even through a wrong
-    model, do not raise it unless they exceed the model's stated uncertainty.
-
-    Parameters
-    ----------
-    model
-        The process model (gain included): the step-test fit, or the operator's
-        estimates (then use :meth:`from_estimates`).
-    sample_time
-        h, s.
-    y0, u0
-        The stationary operating point at the start.
-    noise_std, noise_time_constant
-        The measurement noise.
-    model_uncertainty
-        The relative error of the model's response tolerated (0.25 for a
-        step-test model: its gain is known to a few %, its dynamics are a FOPDT's).
-    n_sigma
-        Standard deviations of the filtered noise tolerated.
-    """
-
-    def __init__(
-        self,
-        model: ProcessModel,
-        sample_time: float,
-        *,
-        y0: float,
-        u0: float,
-        noise_std: float,
-        noise_time_constant: float = 0.0,
-        model_uncertainty: float = 0.25,
-        n_sigma: float = 5.0,
-    ) -> None:
-        self.h = check_positive("sample_time", sample_time)
-        self.sigma = check_nonnegative("noise_std", noise_std)
-        tau = check_nonnegative("noise_time_constant", noise_time_constant)
-        self.unc = check_nonnegative("model_uncertainty", model_uncertainty)
-        self.n_sigma = check_positive("n_sigma", n_sigma)
-        self.y0 = check_finite("y0", y0)
-        self.u0 = check_finite("u0", u0)
-        # the model's response to u − u0 from rest, one sample at a time
-        self._sim = DiscreteStepper(model.discretise(self.h))
-        scale = max(model.time_scale(), self.h)
-        self.filter_time = 0.5 * max(scale, 5.0 * tau, 5.0 * self.h)
-        a = 1.0 - math.exp(-self.h / self.filter_time)
-        self._a = a
-        phi = _phi(tau, self.h)
-        b = 1.0 - a
-        # stationary variance of the EMA of AR(1) noise: σ²·a/(2 − a)·(1 + φb)/(1 − φb)
-        self.filtered_std = self.sigma * math.sqrt(a / (2 - a) * (1 + phi * b) / (1 - phi * b))
-        self._env_decay = math.exp(-self.h / (2.0 * scale))
-        self._env = 0.0
-        self._rf = 0.0
-        self._over = 0
-        self._persist = max(1, math.ceil(self.filter_time / self.h))
-
-    @classmethod
-    def from_estimates(
-        cls,
-        estimated_gain: float,
-        estimated_delay: float,
-        estimated_time_constant: float,
-        sample_time: float,
-        *,
-        y0: float,
-        u0: float,
-        noise_std: float,
-        noise_time_constant: float = 0.0,
-    ) -> LoadDisturbanceDetector:
-        """Before the step tests, from the operator's crude estimates.
-
-        They are right "by orders of magnitude at least" (the paper): the response
-        may be three times the predicted one or a third, and late or early, so
-        the experiments' own responses are tolerated up to twice the predicted
-        size; a disturbance while u is still (noise estimation, stationarity
-        waits) is caught as well as with a good model.
-        """
-        model = ProcessModel.from_time_constants(
-            check_finite("estimated_gain", estimated_gain),
-            check_nonnegative("estimated_delay", estimated_delay),
-            (check_positive("estimated_time_constant", estimated_time_constant),),
-        )
-        return cls(
-            model,
-            sample_time,
-            y0=y0,
-            u0=u0,
-            noise_std=noise_std,
-            noise_time_constant=noise_time_constant,
-            model_uncertainty=2.0,
-        )
-
-    def update(self, y: float, u: float) -> LoadCheck:
-        """Feed y[k] (measured before u[k]) and the u[k] then applied."""
-        pred = self._sim.output()
-        self._env = max(abs(pred), self._env * self._env_decay)
-        self._sim.update(u - self.u0)
-        if not math.isfinite(y):
-            return LoadCheck(False, math.nan, self._rf, math.inf)
-        r = y - self.y0 - pred
-        self._rf += self._a * (r - self._rf)
-        thr = self.n_sigma * self.filtered_std + self.unc * self._env
-        thr = max(thr, 1e-12 * max(abs(self.y0), 1.0))
-        self._over = self._over + 1 if abs(self._rf) > thr else 0
-        return LoadCheck(self._over >= self._persist, r, self._rf, thr)

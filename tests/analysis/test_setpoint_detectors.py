@@ -6,12 +6,10 @@ import math
 
 import numpy as np
 
-from loopdoctor.analysis.detectors import LoadDisturbanceDetector, SensorFaultDetector
+from loopdoctor.analysis.detectors import SensorFaultDetector
 from loopdoctor.loopfile import EventConfig
-from loopdoctor.model import ProcessModel
 from loopdoctor.plant.simulated import SimulatedPlant
 from tests.analysis.signals import open_loop, plant, step_sequence
-
 
 # ----------------------------------------------------------------------------- sensor faults
 
@@ -92,56 +90,3 @@ def test_no_spike_alarm_on_fast_process_pulses() -> None:
     det = SensorFaultDetector(0.01, 1.0, gain=2.0, time_constant=1.0)
     res = [det.update(float(yk), "good", float(uk)) for yk, uk in zip(r.y, u_before, strict=True)]
     assert all(f is None for f in res)
-
-
-# ----------------------------------------------------------------------------- load disturbances
-
-
-def run_detector(det: LoadDisturbanceDetector, y: np.ndarray, u: np.ndarray) -> list[bool]:
-    return [det.update(float(yk), float(uk)).alarm for yk, uk in zip(y, u, strict=True)]
-
-
-def test_load_detector_quiet_on_own_steps_fires_on_load() -> None:
-    sigma = 0.22
-    u = step_sequence(40.0, [35.0, 40.0, 45.0, 40.0], 300, 200)
-    cfg = plant(0.9, 10.0, (10.0,) * 3, 1.0, noise_std=sigma, noise_time_constant=10.0, seed=3)
-    r = open_loop(cfg, u)
-    step_model = ProcessModel.from_time_constants(0.9, 21.3, (19.3,))
-    det = LoadDisturbanceDetector(
-        step_model, 1.0, y0=0.9 * 40, u0=40.0, noise_std=sigma, noise_time_constant=10.0
-    )
-    assert not any(run_detector(det, r.y, r.u))
-    crude = LoadDisturbanceDetector.from_estimates(
-        1.0, 15.0, 40.0, 1.0, y0=0.9 * 40, u0=40.0, noise_std=sigma, noise_time_constant=10.0
-    )
-    assert not any(run_detector(crude, r.y, r.u))
-    # a load step of 3 % at the process input at t = 700 s, during the third step
-    cfg2 = type(cfg)(
-        sample_time=1.0,
-        process=cfg.process,
-        seed=3,
-        noise=cfg.noise,
-        events=(EventConfig(kind="load_step", at=700.0, size=3.0),),
-    )
-    r2 = open_loop(cfg2, u)
-    det2 = LoadDisturbanceDetector(
-        step_model, 1.0, y0=0.9 * 40, u0=40.0, noise_std=sigma, noise_time_constant=10.0
-    )
-    alarms = run_detector(det2, r2.y, r2.u)
-    first = alarms.index(True)
-    assert 700 < first < 900
-    # while u is still, even the crude model sees a drift
-    still = np.full(1200, 40.0)
-    cfg3 = type(cfg)(
-        sample_time=1.0,
-        process=cfg.process,
-        seed=5,
-        noise=cfg.noise,
-        events=(EventConfig(kind="load_step", at=400.0, size=-2.0),),
-    )
-    r3 = open_loop(cfg3, still)
-    crude3 = LoadDisturbanceDetector.from_estimates(
-        1.0, 15.0, 40.0, 1.0, y0=0.9 * 40, u0=40.0, noise_std=sigma, noise_time_constant=10.0
-    )
-    alarms3 = run_detector(crude3, r3.y, r3.u)
-    assert not any(alarms3[:400]) and any(alarms3)
