@@ -18,16 +18,18 @@ the index constants below, and is advanced by compiled functions (numba,
 For a batch run a fourth array ``C`` holds the PID of :mod:`loopdoctor.control.pid`
 as :class:`~loopdoctor.control.realtime.RealTimeController` drives it.
 
-One sample (LOOPFILE.md; t = k·h)::
+One sample (LOOPFILE.md; t = k·h; x is the process state, x_v the valve position)::
 
-    y(k)   = q(bias + C x(k) + D w_d(k) + n(k))       q: quantisation; then a sensor fault
-    u(k)   = the command (given, or the PID)
-    x_f    = friction(u(k))                           linear / backlash / Choudhury stiction
-    x      = x_prev + clip(x_f − x_prev, ±R h)        the actuator's rate limit R (0: none)
-    w(k)   = f(x) + load + sine + walk                f: the inherent characteristic
-    w(k)   = w_e + g·(w(k) − w_e)                     after gain events
-    x(k+1) = Φ x(k) + Γ0 w(k−m) + Γ1 w(k−m−1)        w minus the balance, integrating
-    n(k+1) = a n(k) + b v(k),  walk += σ_w √h v'(k)
+    y(k)    = q(bias + C x(k) + D w_d(k) + n(k))      q: quantisation; then a sensor fault
+    u(k)    = the command (given, or the PID)
+    x_f     = friction(u(k))                          linear / backlash / Choudhury stiction
+    x_v     = x_v + clip(x_f − x_v, ±R h)             the actuator's rate limit R (0: none)
+    w(k)    = f(x_v) + load + sine + walk             f: the inherent characteristic
+    w(k)    = w_e + g·(w(k) − w_e)                    after gain events
+    x(k+1)  = Φ x(k) + Γ0 w(k−m) + Γ1 w(k−m−1)       w minus the balance, integrating
+    n(k+1)  = a n(k) + b v(k),  walk += σ_w √h v'(k)
+
+Units: u, x_v, x_f, w, loads in %; y, n, bias in the units of y; t, h in s.
 
 Events are not the kernel's business: the caller stops the kernel at the
 sample an event falls due, changes ``S`` and continues
@@ -353,11 +355,23 @@ def run(
     U: FloatArray,
     X: FloatArray,
 ) -> None:
-    """Samples S[S_K] … k1 − 1 in a loop: read y(k), u(k) from C, advance.
+    """Samples S[S_K] … k1 − 1 in one loop: read y(k), u(k) from C, advance.
 
-    ``Y[k]`` is the reading, ``U[k]`` the command held over the period and
-    ``X[k]`` the valve position when y(k) is read.  ``commands[k]`` is the
-    command in mode 0 (it goes through the limits of C).
+    Parameters
+    ----------
+    P, S, D
+        The plant's parameters, state and deviates (module docstring); S and the
+        deviate index advance.
+    C
+        The controller (the ``C_*`` layout): mode 0 takes ``commands[k]``
+        through the output limits and the rate limit, mode 1 is the PID.
+    commands
+        u(k), %, for mode 0 (one per sample index; unused in mode 1).
+    k1
+        The sample index to stop at (exclusive).
+    Y, U, X
+        Receive y(k) (units of y), u(k) (%, held over the period) and the valve
+        position when y(k) is read (%), at index k.
     """
     k = int(S[S_K])
     while k < k1:

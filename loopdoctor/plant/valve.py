@@ -21,6 +21,12 @@ range; the valve position x never leaves it.
   valve is at rest at x = u, i.e. centred, as the backlash is; it first moves
   once u has moved (S + J)/2, with a jump of J.  With J = 0 the model is a
   backlash of width S.
+
+These classes are the plain-Python reference of the friction models: the
+simulator (:mod:`loopdoctor.plant.kernel`) computes the same models on its state
+arrays and is tested against them sample for sample (``tests/plant/test_valve.py``).
+The characteristic and the actuator's rate limit of LOOPFILE.md are the
+simulator's (they act after the friction).
 """
 
 from __future__ import annotations

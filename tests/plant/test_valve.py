@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from loopdoctor.plant.valve import BacklashValve, LinearValve, StictionValve
+from loopdoctor.loopfile import ProcessConfig, SimulatedPlantConfig, ValveConfig
+from loopdoctor.plant.simulated import run_open_loop
+from loopdoctor.plant.valve import BacklashValve, LinearValve, StictionValve, make_valve
 
 
 def _run(valve: object, us: list[float]) -> list[float]:
@@ -84,3 +88,26 @@ def test_stiction_jump_is_j_on_slow_reversal(s: float, j: float) -> None:
             jumps.append(before - x)
             break
     assert jumps and jumps[0] == pytest.approx(j, abs=0.011)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(-20, 120, allow_nan=False), min_size=2, max_size=80),
+    st.sampled_from(["linear", "backlash", "stiction"]),
+    st.floats(0.1, 5.0),
+    st.floats(0.0, 1.0),
+)
+def test_simulator_valve_is_the_reference_model(
+    us: list[float], model: str, s: float, frac: float
+) -> None:
+    # the compiled simulator's friction against these hand-checked classes, sample for sample
+    config = ValveConfig(
+        model=model,  # type: ignore[arg-type]
+        backlash=s if model == "backlash" else 0.0,
+        stiction=s if model == "stiction" else 0.0,
+        slip_jump=s * frac if model == "stiction" else 0.0,
+    )
+    plant = SimulatedPlantConfig(1.0, ProcessConfig(gain=1.0, delay=1.0, time_constants=()))
+    run = run_open_loop(replace(plant, valve=config), us, u0=50.0)
+    reference = make_valve(config, 50.0)
+    assert run.valve_position.tolist() == [reference.update(u) for u in us]
