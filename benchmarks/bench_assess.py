@@ -1,6 +1,6 @@
 """Historian assessment: accuracy on labelled sets, throughput, and the 2-worker Dask speed-up.
 
-1. Accuracy (issue 9): the shipped labelled set (tests/data/assess, seed 2026) and a
+1. Accuracy: the shipped labelled set (tests/data/assess, seed 2026) and a
    second one generated here with another seed (``LOOPDOCTOR_BENCH_SEED``, default
    7), both by :func:`loopdoctor.historian.dataset.generate` (200 loops: healthy,
    sticky valve, external sine, over-tight PI; several noise levels and sample

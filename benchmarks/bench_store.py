@@ -1,6 +1,6 @@
 """Session store: the cost of recording, per sample, per checkpoint, and against a scan loop.
 
-Budget (issue 6): recording costs under 10 % of a commission run's CPU; a
+Budget: recording costs under 10 % of a commission run's CPU; a
 commission run simulates about 5 000 samples with analysis in well under 2 s,
 so about 20 µs per sample at most.
 

@@ -18,12 +18,15 @@ __all__ = ["add_session_arguments", "run_command"]
 
 
 def add_session_arguments(p: argparse.ArgumentParser, *, default_out: str | None = None) -> None:
-    p.add_argument("--json", metavar="FILE", help="write the result document (LOOPFILE.md) here")
+    p.add_argument(
+        "--json", metavar="FILE", help="write the result document (docs/LOOPFILE.md) here"
+    )
+    shown = default_out or "loopdoctor-out/NAME, NAME the loop file's name"
     p.add_argument(
         "--out",
         metavar="DIR",
         default=default_out,
-        help="output directory: session.db, result.json, the report (default: loopdoctor-out/NAME)",
+        help=f"output directory: session.db, result.json, the report (default: {shown})",
     )
     p.add_argument("--db", metavar="PATH", help="the session file (default: OUT/session.db)")
     p.add_argument(

@@ -20,12 +20,24 @@ from loopdoctor.errors import UsageError
 
 __all__ = ["register"]
 
+#: What ``assess --help`` says (plain text: the docstring above is reStructuredText).
+DESCRIPTION = """\
+Which loops oscillate, which valves stick, where to look first.
+
+  loopdoctor assess DATA [--json F] [--csv F] [--html F] [--workers N | --scheduler ADDR]
+  loopdoctor assess --from-sessions DIR [...]
+
+DATA is a long-form CSV/Parquet file (loop, time, op, and pv, sp where
+recorded) or a directory of one file per loop.  Serial by default; on a local
+Dask cluster with --workers; on a running one with --scheduler.
+"""
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "assess",
         help="assess many loops from historian data (oscillation, stiction, priority)",
-        description=__doc__,
+        description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(

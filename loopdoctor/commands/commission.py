@@ -15,7 +15,7 @@ def register(sub: Any) -> None:
         description="Run the installation procedure of the paper's Section 2 on the loop "
         "file's plant and write the result document.",
     )
-    p.add_argument("loop", metavar="LOOP.toml")
+    p.add_argument("loop", metavar="LOOP.toml", help="the loop file (docs/LOOPFILE.md)")
     add_session_arguments(p)
     p.set_defaults(func=run)
 

@@ -1,8 +1,9 @@
 """``loopdoctor demo [--out DIR]``: the paper's Section 4 on the simulator.
 
-The session of ``examples/paper-session.toml``: the backlash valve is found by
-the step tests and replaced, the experiments are repeated, the ramp test finds
-no friction, the relay tunes the loop, it goes to automatic; an hour later the
+The session of ``examples/paper-session.toml``: the step test finds the
+backlash valve, which is replaced, and the experiments are repeated; the ramp
+test finds no friction, the relay experiment and the setpoint step tune the
+loop, and it goes to automatic; an hour later the
 new valve starts to stick, the monitor sees the oscillation, the loop is put in
 manual, the oscillation disappears, and a repeated ramp test finds the sticky
 valve.  The story is printed as it happens; the HTML report has the figures.
@@ -20,6 +21,18 @@ from loopdoctor.commands._session import add_session_arguments, run_command
 if TYPE_CHECKING:
     from loopdoctor.supervisor.data import LoopData
 
+#: What ``demo --help`` says (plain text: the docstring above is reStructuredText).
+DESCRIPTION = """\
+The paper's Section 4 on the simulator: the session of examples/paper-session.toml.
+
+The step test finds the backlash valve, which is replaced, and the experiments
+are repeated; the ramp test finds no friction, the relay experiment and the
+setpoint step tune the loop, and it goes to automatic.  An hour later the new
+valve starts to stick: the monitor sees the oscillation, the loop is put in
+manual, the oscillation disappears, and a repeated ramp test finds the sticky
+valve.  The story is printed as it happens; the HTML report has the figures.
+"""
+
 #: Supervision after installation: the valve sticks an hour in; this leaves room for the story.
 DEMO_SUPERVISION = 4 * 3600.0
 
@@ -33,7 +46,7 @@ def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
         "demo",
         help="the paper's whole session on the simulator, with a printed story and a report",
-        description=__doc__,
+        description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_session_arguments(p, default_out="demo-out")

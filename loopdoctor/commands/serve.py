@@ -30,7 +30,7 @@ def register(sub: Any) -> None:
         "and serve the operator console. Actions need the operator token printed at start "
         "(or LOOPDOCTOR_TOKEN); the viewer token (LOOPDOCTOR_VIEWER_TOKEN) may only watch.",
     )
-    p.add_argument("loop", metavar="LOOP.toml")
+    p.add_argument("loop", metavar="LOOP.toml", help="the loop file (docs/LOOPFILE.md)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0: a free one)")
     p.add_argument(

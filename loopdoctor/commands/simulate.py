@@ -17,7 +17,7 @@ def register(sub: Any) -> None:
         description="Simulate the loop file's plant from its operating point and write "
         "t, y, u, r and the valve position as CSV.",
     )
-    p.add_argument("loop", metavar="LOOP.toml")
+    p.add_argument("loop", metavar="LOOP.toml", help="the loop file (docs/LOOPFILE.md)")
     p.add_argument("--duration", required=True, help="process time: 3600, 90m, 6h, ...")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--manual", type=float, metavar="U", help="constant control signal, %%")

@@ -16,7 +16,7 @@ def register(sub: Any) -> None:
         description="Installation, then supervision for the given process time with the loop "
         'file\'s events; the result document with "monitor".',
     )
-    p.add_argument("loop", metavar="LOOP.toml")
+    p.add_argument("loop", metavar="LOOP.toml", help="the loop file (docs/LOOPFILE.md)")
     p.add_argument(
         "--duration", required=True, help="supervision time after installation: 6h, 90m, 3600"
     )

@@ -8,14 +8,14 @@ each parameter is f(κ) = a0·exp(a1·κ + a2·κ²):
 
 Two sets of coefficients:
 
-- :data:`ISSUE_TABLES`: those of the project's issue 4, "believed right" for the
+- :data:`ISSUE_TABLES`: the coefficients the project started from, "believed right" for the
   frequency version but not checked against the book here.
 - :data:`REFIT_TABLES`: refitted here as Åström & Hägglund did — a0·exp(a1κ + a2κ²)
   fitted by least squares (in log) to Ms-constrained optimal designs (least
   load-step IAE with Ms ≤ 1.4 or 2.0, continuous loop, derivative filter N = 10;
   :func:`refit_table`) on :func:`training_batch`, 25 processes disjoint from the
   benchmark batch.  b is not refitted (it changes neither Ms nor the load
-  response): the issue's b coefficients are kept.
+  response): the starting tables' b coefficients are kept.
 
 What was verified (``benchmarks/bench_tuning.py``, the defining property: the
 designed Ms is reached on the 22-process benchmark batch with exact Kp, Ku, Tu,

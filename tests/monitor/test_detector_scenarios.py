@@ -1,4 +1,4 @@
-"""The detector on the paper's process in closed loop (the scenarios of issue 5).
+"""The detector on the paper's process in closed loop (the supervision scenarios).
 
 G(s) = 0.9 e^{-10 s}/(1 + 10 s)^3, noise std 0.22 through a 10 s filter, h = 1 s,
 a kappa-tau PID for Ms = 1.4 from Ku, Tu and κ = 1/(Kp·Ku) (Åström & Hägglund,

@@ -1,4 +1,4 @@
-"""The installation procedure end to end on the paper's loops (issue 4's "must show")."""
+"""The installation procedure end to end on the paper's loops (what an installation must show)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Supervision scenarios from loop files (issue 5's "must show")."""
+"""Supervision scenarios from loop files (what supervision must show)."""
 
 from __future__ import annotations
 
