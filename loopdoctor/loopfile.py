@@ -42,6 +42,7 @@ from typing import Any, Literal, TypeVar
 from loopdoctor.errors import LoopFileError
 
 __all__ = [
+    "PROCESS_TYPES",
     "TUNING_RULES",
     "ControllerNodesConfig",
     "EventConfig",
@@ -60,6 +61,9 @@ __all__ = [
 ]
 
 ValveModel = Literal["linear", "backlash", "stiction"]
+#: ``[setup] process_type``: "auto" lets the experiments find out.
+ProcessType = Literal["auto", "self_regulating", "integrating"]
+PROCESS_TYPES: tuple[ProcessType, ...] = ("auto", "self_regulating", "integrating")
 Characteristic = Literal["linear", "equal_percentage", "quick_opening"]
 CHARACTERISTICS: tuple[Characteristic, ...] = ("linear", "equal_percentage", "quick_opening")
 EventKind = Literal["valve", "load_step", "load_sine", "gain", "sensor"]
@@ -80,6 +84,17 @@ DEFAULT_TUNING_RULE = TUNING_RULES[0]
 DEFAULT_ROBUSTNESS = 1.4
 #: The sample time may be at most this fraction of the process's time scale.
 MAX_SAMPLE_TIME_FRACTION = 0.5
+#: Longest plausible estimated time constant or dead time, s: a day. A loop slower
+#: than that cannot be commissioned in one session (its experiments take days).
+MAX_ESTIMATED_TIME = 86_400.0
+#: Smallest plausible u band, as a fraction of the output range: steps of less than
+#: 0.1 % drown in the valve's resolution (a few tenths of a percent on real valves).
+MIN_U_BAND_FRACTION = 1e-3
+#: A y band more than this many times what the whole output range can move y
+#: (|estimated_gain| × output range) is no band at all.
+MAX_Y_BAND_REACH = 10.0
+#: Plausible magnitudes of the estimated gain (in y units per %).
+GAIN_MAGNITUDE = (1e-9, 1e9)
 
 
 @dataclass(frozen=True, slots=True)
@@ -233,6 +248,8 @@ class SetupConfig:
     output_limits: tuple[float, float] = (0.0, 100.0)
     tuning_rule: str = DEFAULT_TUNING_RULE
     robustness: float = DEFAULT_ROBUSTNESS
+    process_type: ProcessType = "auto"
+    y_unit: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -271,6 +288,8 @@ class LoopFile:
             "output_limits": list(self.setup.output_limits),
             "tuning_rule": self.setup.tuning_rule,
             "robustness": self.setup.robustness,
+            "process_type": self.setup.process_type,
+            "y_unit": self.setup.y_unit,
         }
         for key, value in changes.items():
             current[key] = list(value) if isinstance(value, tuple) else value
@@ -918,6 +937,8 @@ def _setup(t: _Table) -> SetupConfig:
         output_limits=t.get("output_limits", _pair, (0.0, 100.0)),
         tuning_rule=t.get("tuning_rule", _choice(TUNING_RULES), DEFAULT_TUNING_RULE),
         robustness=t.get("robustness", _number, DEFAULT_ROBUSTNESS),
+        process_type=_process_type(t.get("process_type", _choice(PROCESS_TYPES), "auto")),
+        y_unit=t.get("y_unit", _unit, ""),
     )
     t.finish(
         (
@@ -930,9 +951,66 @@ def _setup(t: _Table) -> SetupConfig:
             "output_limits",
             "tuning_rule",
             "robustness",
+            "process_type",
+            "y_unit",
         )
     )
     return s
+
+
+def _process_type(text: str) -> ProcessType:
+    for option in PROCESS_TYPES:
+        if option == text:
+            return option
+    raise AssertionError(text)  # _choice admitted only these
+
+
+def _unit(key: str, v: Any) -> str:
+    text = _string(key, v)
+    if len(text) > 16 or not text.isprintable() or text != text.strip():
+        raise LoopFileError(key, v, 'a short unit of y, up to 16 printable characters, e.g. "°C"')
+    return text
+
+
+def _check_plausible(s: SetupConfig, fail: Callable[[str, Any, str], LoopFileError]) -> None:
+    """Setup values that are numbers but cannot describe a loop (relative to one another)."""
+    lo_k, hi_k = GAIN_MAGNITUDE
+    if not lo_k <= abs(s.estimated_gain) <= hi_k:
+        raise fail(
+            "setup.estimated_gain",
+            s.estimated_gain,
+            f"a magnitude between {lo_k:g} and {hi_k:g} (y units per % of u)",
+        )
+    for key, value in (
+        ("setup.estimated_time_constant", s.estimated_time_constant),
+        ("setup.estimated_delay", s.estimated_delay),
+    ):
+        if value > MAX_ESTIMATED_TIME:
+            raise fail(
+                key,
+                value,
+                f"at most a day ({MAX_ESTIMATED_TIME:g} s): a slower loop cannot be "
+                "commissioned in one session",
+            )
+    lo, hi = s.output_limits
+    span = hi - lo
+    if s.allowed_deviation_u < MIN_U_BAND_FRACTION * span:
+        raise fail(
+            "setup.allowed_deviation_u",
+            s.allowed_deviation_u,
+            f"at least {MIN_U_BAND_FRACTION * span:g} ({100 * MIN_U_BAND_FRACTION:g} % of the "
+            "output range): smaller steps drown in the valve's resolution",
+        )
+    reach = abs(s.estimated_gain) * span
+    if s.process_type != "self_regulating":  # an integrating gain is per second
+        reach *= max(1.0, s.estimated_delay + s.estimated_time_constant)
+    if s.allowed_deviation_y > MAX_Y_BAND_REACH * reach:
+        raise fail(
+            "setup.allowed_deviation_y",
+            s.allowed_deviation_y,
+            f"at most {MAX_Y_BAND_REACH * reach:.4g}: the whole output range moves y by about "
+            f"{reach:.4g} (|estimated_gain| × output range), so a larger band protects nothing",
+        )
 
 
 def _check_setup(s: SetupConfig, plant: PlantConfig, lines: _Lines, source: str | None) -> None:
@@ -941,6 +1019,7 @@ def _check_setup(s: SetupConfig, plant: PlantConfig, lines: _Lines, source: str 
 
     if s.estimated_gain == 0:
         raise fail("setup.estimated_gain", s.estimated_gain, "must be non-zero")
+    _check_plausible(s, fail)
     if not 1.2 <= s.robustness <= 3.0:
         raise fail(
             "setup.robustness", s.robustness, "the target Ms must be between 1.2 and 3.0 (1.4, 2.0)"

@@ -180,3 +180,94 @@ def test_with_setup_validates_like_the_file() -> None:
         with pytest.raises(LoopFileError) as info:
             loop.with_setup(**changes)
         assert info.value.key == key
+
+
+@pytest.mark.parametrize(
+    ("line", "replacement", "key", "allowed"),
+    [
+        # values an operator typed that would start a session with no band or no end
+        (
+            "allowed_deviation_y = 10.0",
+            "allowed_deviation_y = 1e300",
+            "allowed_deviation_y",
+            "a larger band protects nothing",
+        ),
+        (
+            "estimated_time_constant = 40.0",
+            "estimated_time_constant = 1e300",
+            "estimated_time_constant",
+            "at most a day (86400 s)",
+        ),
+        ("estimated_delay = 15.0", "estimated_delay = 90000.0", "estimated_delay", "at most a day"),
+        (
+            "allowed_deviation_u = 10.0",
+            "allowed_deviation_u = 5e-324",
+            "allowed_deviation_u",
+            "at least 0.1 (0.1 % of the output range)",
+        ),
+        (
+            "estimated_gain = 1.0",
+            "estimated_gain = 1e-12",
+            "estimated_gain",
+            "a magnitude between 1e-09 and 1e+09",
+        ),
+        (
+            "output_limits = [0.0, 100.0]",
+            'output_limits = [0.0, 100.0]\ny_unit = " bar"',
+            "y_unit",
+            "up to 16 printable characters",
+        ),
+        (
+            "output_limits = [0.0, 100.0]",
+            'output_limits = [0.0, 100.0]\nprocess_type = "level"',
+            "process_type",
+            "auto",
+        ),
+    ],
+)
+def test_implausible_setups_are_refused_with_the_key(
+    line: str, replacement: str, key: str, allowed: str
+) -> None:
+    err = _error(BASE.replace(line, replacement))
+    assert err.key == f"setup.{key}"
+    assert allowed in str(err), str(err)
+    assert err.exit_code == 2
+
+
+def test_the_y_band_is_judged_by_what_the_output_range_can_do() -> None:
+    # |K| · range = 100: a band of 900 is plausible, 1100 is not
+    assert parse_loopfile(BASE.replace("allowed_deviation_y = 10.0", "allowed_deviation_y = 900.0"))
+    process = 'output_limits = [0.0, 100.0]\nprocess_type = "self_regulating"'
+    text = BASE.replace("output_limits = [0.0, 100.0]", process)
+    assert _error(text.replace("allowed_deviation_y = 10.0", "allowed_deviation_y = 1100.0"))
+    # an integrating process's gain is per second: over its time scale (55 s) y goes further
+    loop = parse_loopfile(
+        text.replace('"self_regulating"', '"integrating"').replace(
+            "allowed_deviation_y = 10.0", "allowed_deviation_y = 1100.0"
+        )
+    )
+    assert loop.setup.process_type == "integrating"
+
+
+def test_process_type_and_y_unit() -> None:
+    loop = parse_loopfile(BASE)
+    assert loop.setup.process_type == "auto" and loop.setup.y_unit == ""
+    extra = 'output_limits = [0.0, 100.0]\nprocess_type = "integrating"\ny_unit = "°C"'
+    loop = parse_loopfile(BASE.replace("output_limits = [0.0, 100.0]", extra))
+    assert loop.setup.process_type == "integrating" and loop.setup.y_unit == "°C"
+    assert loop.with_setup(y_unit="m").setup == loop.setup.__class__(
+        **{**{f: getattr(loop.setup, f) for f in loop.setup.__dataclass_fields__}, "y_unit": "m"}
+    )
+
+
+def test_an_implausible_setup_exits_2_before_anything_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from loopdoctor import cli
+
+    path = tmp_path / "loop.toml"
+    path.write_text(BASE.replace("allowed_deviation_y = 10.0", "allowed_deviation_y = 1e300"))
+    assert cli.main(["commission", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "setup.allowed_deviation_y" in err and "1e+300" in err
+    assert not (tmp_path / "out").exists()

@@ -24,7 +24,7 @@ import contextlib
 import json
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import Depends, FastAPI, Header, HTTPException, Request, WebSocket
 from fastapi.exceptions import RequestValidationError
@@ -73,6 +73,8 @@ class SetupForm(BaseModel):
     output_limits: tuple[Finite, Finite] = (0.0, 100.0)
     tuning_rule: str = "kappa-tau"
     robustness: Finite = 1.4
+    process_type: Literal["auto", "self_regulating", "integrating"] = "auto"
+    y_unit: str = ""
 
     @field_validator("output_limits")
     @classmethod

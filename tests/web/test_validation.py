@@ -47,12 +47,22 @@ def broken_keys(f: dict[str, Any]) -> set[str]:
         if not (_num(f[key]) and f[key] > 0):
             bad.add(key)
     du = f["allowed_deviation_u"]
-    if limits_ok and _num(du) and du > lim[1] - lim[0]:
-        bad.add("allowed_deviation_u")
-    if not (_num(f["estimated_gain"]) and f["estimated_gain"] != 0):
+    if limits_ok and _num(du) and not 1e-3 * (lim[1] - lim[0]) <= du <= lim[1] - lim[0]:
+        bad.add("allowed_deviation_u")  # at least 0.1 % of the output range, at most all of it
+    gain = f["estimated_gain"]
+    if not (_num(gain) and 1e-9 <= abs(gain) <= 1e9):
         bad.add("estimated_gain")
-    if not (_num(f["estimated_delay"]) and f["estimated_delay"] >= 0):
+    if not (_num(f["estimated_delay"]) and 0 <= f["estimated_delay"] <= 86_400):
         bad.add("estimated_delay")
+    tc = f["estimated_time_constant"]
+    if _num(tc) and tc > 86_400:
+        bad.add("estimated_time_constant")  # at most a day
+    dy, delay = f["allowed_deviation_y"], f["estimated_delay"]
+    if limits_ok and all(_num(v) for v in (dy, gain, delay, tc)):
+        # a y band far beyond what the whole output range can move y protects nothing
+        reach = abs(gain) * (lim[1] - lim[0]) * max(1.0, delay + tc)
+        if dy > 10 * reach:
+            bad.add("allowed_deviation_y")
     if f["tuning_rule"] not in TUNING_RULES:
         bad.add("tuning_rule")
     if not (_num(f["robustness"]) and 1.2 <= f["robustness"] <= 3.0):
@@ -78,7 +88,7 @@ def server_says(form: dict[str, Any]) -> set[str] | None:
 VALID: dict[str, st.SearchStrategy[Any]] = {
     "operating_point_u": st.floats(0.0, 100.0) | st.integers(0, 100),
     "allowed_deviation_y": st.floats(0.001, 50.0),
-    "allowed_deviation_u": st.floats(0.001, 50.0) | st.integers(1, 100),
+    "allowed_deviation_u": st.floats(0.1, 50.0) | st.integers(1, 100),
     "estimated_gain": st.floats(-5.0, 5.0).filter(lambda g: g != 0),
     "estimated_delay": st.floats(0.0, 100.0) | st.just(0),
     "estimated_time_constant": st.floats(0.01, 500.0),
@@ -119,10 +129,10 @@ def test_the_server_accepts_exactly_the_forms_loopfile_allows(form: dict[str, An
 @given(
     u0=st.floats(0.0, 100.0),
     dy=st.floats(0.01, 50.0),
-    du=st.floats(0.01, 50.0),
-    gain=st.floats(-5.0, 5.0).filter(lambda g: abs(g) > 1e-6),
+    du=st.floats(0.1, 50.0),
+    gain=st.floats(-5.0, 5.0).filter(lambda g: abs(g) > 0.05),
     delay=st.floats(0.0, 100.0),
-    tc=st.floats(0.1, 500.0),
+    tc=st.floats(1.0, 500.0),
     rule=st.sampled_from(TUNING_RULES),
     ms=st.floats(1.2, 3.0),
 )
