@@ -11,9 +11,11 @@ from loopdoctor.commands._session import add_session_arguments, run_command
 def register(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
         "commission",
-        help="install a loop: noise, steps, ramp, relay, tuning; find faulty valves",
+        help="install a loop: noise estimate, step test, ramp test, relay experiment, "
+        "setpoint step, tuning; find faulty valves",
         description="Run the installation procedure of the paper's Section 2 on the loop "
-        "file's plant and write the result document.",
+        "file's plant (noise estimate, step test, ramp test, relay experiment, setpoint "
+        "step, tuning) and write the result document.",
     )
     p.add_argument("loop", metavar="LOOP.toml", help="the loop file (docs/LOOPFILE.md)")
     add_session_arguments(p)

@@ -1,8 +1,9 @@
-"""loopdoctor.monitor: Hägglund's oscillation detector (on-line and offline) and the
-historian assessment of many loops.
+"""loopdoctor.monitor: Hägglund's oscillation detector (on line and off line), the
+oscillation and stiction indices and the assessment of a loop's recorded data.
 
-Pure algorithms here (no I/O); reading historian files, Dask and the report
-writers live in :mod:`loopdoctor.historian`.
+Pure functions of arrays here (no I/O, no plant, no store, no Dask, no pyarrow);
+reading historian files, the Dask distribution and the report writers live in
+:mod:`loopdoctor.historian`.
 """
 
 from loopdoctor.monitor.detector import (

@@ -6,7 +6,7 @@ window and never changes the backend of the program that calls it.
 
 - :func:`time_series_figure` — process variable (with setpoint) above, control
   signal (with valve position) below, against process time as h:mm: the
-  paper's Fig. 3 (step series), Fig. 7 (relay and setpoint step) and Fig. 8
+  paper's Fig. 3 (step test), Fig. 7 (relay and setpoint step) and Fig. 8
   (an oscillation and the manual check, shaded).
 - :func:`ramp_figure` — the ramp test: the signals against time, and the
   process variable against the control signal with increasing and decreasing

@@ -33,11 +33,11 @@ from loopdoctor.store.records import Event, Experiment, Samples, SessionInfo
 __all__ = ["KIND_TITLES", "PlannedFigure", "ReportFigure", "plan_figures", "result_note"]
 
 KIND_TITLES: dict[str, str] = {
-    "noise": "Noise estimation",
-    "steps": "Open-loop step series",
+    "noise": "Noise estimate",
+    "steps": "Step test",
     "ramp": "Ramp test",
     "relay": "Relay experiment",
-    "setpoint_step": "Closed-loop setpoint step",
+    "setpoint_step": "Setpoint step",
     "manual_check": "Manual check of an oscillation",
     "tuning": "Tuning",
 }
