@@ -37,6 +37,7 @@ from loopdoctor.sfc import ScanRecord, chart_to_json, chart_to_svg
 from loopdoctor.store import SessionStore
 from loopdoctor.supervisor.core import Supervisor
 from loopdoctor.supervisor.data import LoopData, PlantHooks
+from loopdoctor.supervisor.results import EXPERIMENT_NAMES, Outcome
 
 __all__ = ["SessionOptions", "SessionOutcome", "run_session"]
 
@@ -137,7 +138,7 @@ class _StoreListener:
             print(f"[{h:d}:{m:02d}:{s:02d}] {text}", file=self.story, flush=True)
 
     def experiment_started(self, k: int, t: float, kind: str, params: dict[str, Any]) -> int:
-        self._say(t, f"{kind.replace('_', ' ')} experiment starts")
+        self._say(t, f"{EXPERIMENT_NAMES.get(kind, kind.replace('_', ' '))} starts")
         if self.store is not None:
             return self.store.begin_experiment(kind, k, t, _jsonable(params))
         self.n += 1
@@ -360,8 +361,8 @@ def _run(
                         break
                     command(sup)
             if options.stop is not None and options.stop.is_set():
-                sup.data.outcome = sup.data.outcome or "aborted"
-                if sup.data.outcome == "aborted":
+                sup.data.outcome = sup.data.outcome or Outcome.ABORTED
+                if sup.data.outcome is Outcome.ABORTED:
                     sup.data.reason = sup.data.reason or "The run was stopped."
                 break
             try:
@@ -380,8 +381,8 @@ def _run(
                 dirty[0] = False
                 store.checkpoint(s.k, s.t, _state(sup, rt, plant))
             if s.t > limit:
-                sup.data.outcome = sup.data.outcome or "failed"
-                if sup.data.outcome == "failed":
+                sup.data.outcome = sup.data.outcome or Outcome.FAILED
+                if sup.data.outcome is Outcome.FAILED:
                     sup.data.reason = "The procedure did not finish within its time limit."
                 break
     finally:
@@ -420,7 +421,7 @@ def _fail_safe(sup: Supervisor, scan: ScanLoop, exc: Exception) -> int:
         text=f"internal error in the supervisor: {exc!r}",
         traceback="".join(traceback.format_exception(exc)),
     )
-    d.outcome = "failed"
+    d.outcome = Outcome.FAILED
     d.reason = (
         f"Internal error in the supervisor ({type(exc).__name__}: {exc}); the loop was put "
         f"in manual at the operating point u0 = {d.u0:.4g} %. Everything recorded is kept; "

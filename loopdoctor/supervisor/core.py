@@ -20,7 +20,7 @@ from loopdoctor.monitor.detector import OscillationDetector, parameters_from_tun
 from loopdoctor.sfc import Engine, ScanRecord
 from loopdoctor.supervisor.charts import build_main_chart
 from loopdoctor.supervisor.data import Listener, LoopData, PlantHooks
-from loopdoctor.supervisor.experiments import params_from_dict
+from loopdoctor.supervisor.results import Outcome
 from loopdoctor.supervisor.safety import SensorWatch
 
 __all__ = ["Supervisor"]
@@ -64,7 +64,7 @@ class Supervisor:
     ) -> None:
         self.loop = loop
         self.data = LoopData(loop, rt, hooks, listener, unattended)
-        self.data.results["_supervise"] = supervise
+        self.data.supervise = supervise
         self.chart = build_main_chart(supervise)
         self.engine: Engine[LoopData] = Engine(self.chart, self.data)
         self.supervise = supervise
@@ -127,11 +127,14 @@ class Supervisor:
 
     def _monitor(self, s: ScanSample) -> None:
         d = self.data
-        if not d.results.get("_monitoring") or s.mode != "auto":
+        sv = d.supervision
+        if not sv.monitoring or s.mode != "auto":
             return
-        if self.detector is None or d.results.pop("_new_detector", False):
+        if self.detector is None or sv.new_detector:
+            sv.new_detector = False
             self.detector = self._new_detector()
-        if d.results.pop("_silence", False):
+        if sv.silence:
+            sv.silence = False
             self.detector.silence()
         alarm = self.detector.update(s.r - s.y if s.ok else math.nan)
         if alarm is not None and d.alarm is None:
@@ -155,16 +158,16 @@ class Supervisor:
 
     def _new_detector(self) -> OscillationDetector:
         d = self.data
-        relay = d.results.get("relay") or {}
-        if not relay.get("reliable", True):
-            relay = {}
-        ctrl = d.results.get("current_controller") or d.results.get("controller")
+        relay = d.results.relay
+        if relay is not None and not relay.reliable:
+            relay = None
+        ctrl = d.supervision.controller or d.results.controller
         params = parameters_from_tuning(
             sample_time=d.h,
             noise_std=d.noise_std or 0.0,
             noise_time_constant=d.noise_time_constant,
-            ultimate_period=relay.get("ultimate_period"),
-            pid=params_from_dict(ctrl) if ctrl else None,
+            ultimate_period=relay.ultimate_period if relay is not None else None,
+            pid=ctrl.params if ctrl is not None else None,
         )
         return OscillationDetector(params, start_time=d.t)
 
@@ -209,71 +212,68 @@ class Supervisor:
         """The result document of LOOPFILE.md (``commission``: this; ``supervise``: under it)."""
         d = self.data
         r = d.results
-        st = r.get("step_test")
-        rp = r.get("ramp_test")
-        relay = r.get("relay")
-        sp = r.get("setpoint_step")
-        ctrl = r.get("controller")
-        outcome = d.outcome or ("aborted" if d.abort_requested else "failed")
+        st, rp, relay, sp, ctrl = r.step_test, r.ramp_test, r.relay, r.setpoint_step, r.controller
+        outcome = d.outcome or (Outcome.ABORTED if d.abort_requested else Outcome.FAILED)
         reason = d.reason or "The procedure did not finish."
+        valve = r.valve.as_dict() if r.valve is not None else None
         doc: dict[str, Any] = {
-            "outcome": outcome,
+            "outcome": str(outcome),
             "reason": reason,
             "noise_std": d.noise_std,
             "step_test": None
             if st is None
             else {
-                "static_gain": st["static_gain"],
+                "static_gain": st.static_gain,
                 # the play as the steps and the ramp together measured it, when the ramp ran
-                "backlash": (r.get("valve") or {}).get("backlash", st["backlash"]),
-                "backlash_steps": st["backlash"],
-                "dead_time": st["dead_time"],
-                "time_constant": st["time_constant"],
-                "static_gain_uncertainty": st["static_gain_uncertainty"],
-                "backlash_uncertainty": st["backlash_uncertainty"],
-                "dead_time_uncertainty": st["dead_time_uncertainty"],
-                "time_constant_uncertainty": st["time_constant_uncertainty"],
-                "backlash_significant": st["backlash_significant"],
+                "backlash": (valve or {}).get("backlash", st.backlash),
+                "backlash_steps": st.backlash,
+                "dead_time": st.dead_time,
+                "time_constant": st.time_constant,
+                "static_gain_uncertainty": st.static_gain_uncertainty,
+                "backlash_uncertainty": st.backlash_uncertainty,
+                "dead_time_uncertainty": st.dead_time_uncertainty,
+                "time_constant_uncertainty": st.time_constant_uncertainty,
+                "backlash_significant": st.backlash_significant,
             },
             "ramp_test": None
             if rp is None
             else {
-                "stiction": rp["stiction"],
-                "stiction_size": rp["stiction_size"],
-                "slip_jump": rp["slip_jump"],
-                "kind": rp["kind"],
-                "backlash": rp.get("backlash"),
+                "stiction": rp.stiction,
+                "stiction_size": rp.stiction_size,
+                "slip_jump": rp.slip_jump,
+                "kind": rp.kind,
+                "backlash": rp.backlash,
             },
-            "valve": r.get("valve"),
+            "valve": valve,
             "relay": None
             if relay is None
             else {
-                "ultimate_gain": relay["ultimate_gain"],
-                "ultimate_period": relay["ultimate_period"],
-                "amplitude": relay["amplitude"],
-                "relay_amplitude": relay["relay_amplitude"],
-                "reliable": relay.get("reliable", True),
+                "ultimate_gain": relay.ultimate_gain,
+                "ultimate_period": relay.ultimate_period,
+                "amplitude": relay.amplitude,
+                "relay_amplitude": relay.relay_amplitude,
+                "reliable": relay.reliable,
             },
-            "setpoint_step": None if sp is None else {"static_gain": sp["static_gain"]},
+            "setpoint_step": None if sp is None else {"static_gain": sp.static_gain},
             "controller": None
             if ctrl is None
             else {
-                "K": ctrl["K"],
-                "Ti": ctrl["Ti"],
-                "Td": ctrl["Td"],
-                "N": ctrl["N"],
-                "b": ctrl["b"],
-                "rule": ctrl["rule"],
-                "robustness": ctrl["robustness"],
-                "sample_time": ctrl["sample_time"],
-                "predicted_ms": ctrl.get("predicted_ms"),
+                "K": ctrl.K,
+                "Ti": ctrl.Ti,
+                "Td": ctrl.Td,
+                "N": ctrl.N,
+                "b": ctrl.b,
+                "rule": ctrl.rule,
+                "robustness": ctrl.robustness,
+                "sample_time": ctrl.sample_time,
+                "predicted_ms": ctrl.predicted_ms,
             },
             "process_time": d.installed_at if d.installed_at is not None else d.t,
             "max_deviation_y": d.max_dev_y,
             "max_deviation_u": d.max_dev_u,
             "repairs": d.repairs,
             "aborts": list(d.aborts),
-            "ne107": r.get("_ne107_installed", d.ne107),
+            "ne107": d.ne107_installed if d.ne107_installed is not None else d.ne107,
         }
         return doc
 

@@ -2,9 +2,14 @@
 
 One :class:`LoopData` object is shared by every chart and procedure frame
 (``ctx.data``).  It holds the loop file, the real-time layer to command, the
-sample history, the estimates that the experiments refine, the results, and a
+sample history, the estimates that the experiments refine, the typed results and
+the procedures' states (:mod:`loopdoctor.supervisor.state`), and a
 :class:`Listener` that the runtime connects to the store, the terminal and the
 web console.  Everything that must survive a crash is JSON (:meth:`LoopData.state`).
+
+Only the scan thread writes here: an analysis job (run in a worker when the
+scans are paced) is a pure function of a snapshot of the record, and the
+procedure step that takes its value applies it.
 """
 
 from __future__ import annotations
@@ -21,6 +26,13 @@ from numpy.typing import NDArray
 from loopdoctor.control.realtime import RealTimeController
 from loopdoctor.control.sample import ScanSample
 from loopdoctor.loopfile import LoopFile
+from loopdoctor.supervisor.results import Outcome
+from loopdoctor.supervisor.state import (
+    DiagnosisState,
+    InstallationState,
+    Results,
+    SupervisionState,
+)
 
 __all__ = ["Experiment", "Listener", "LoopData", "NullListener", "PlantHooks"]
 
@@ -164,17 +176,26 @@ class LoopData:
         self.time_constant = loop.setup.estimated_time_constant
         self.noise_std: float | None = None
         self.noise_time_constant = 0.0
-        self.results: dict[str, Any] = {}
+        self.results = Results()
+        self.installation = InstallationState()
+        self.diagnosis = DiagnosisState()
+        self.supervision = SupervisionState()
+        #: go on to the supervision after a successful installation
+        self.supervise = False
+        #: why the running experiment's record cannot be used (the safety net redoes it)
+        self.redo_request: str | None = None
         self.experiment: Experiment | None = None
         self.max_dev_y = 0.0
         self.max_dev_u = 0.0
-        self.outcome: str | None = None
+        self.outcome: Outcome | None = None
         self.reason = ""
         self.repairs = 0
         self.aborts: list[dict[str, Any]] = []
         self.monitor_events: list[dict[str, Any]] = []
         self.installed_at: float | None = None
         self.ne107 = "function_check"
+        #: the NE 107 status when the installation ended (the commission document's)
+        self.ne107_installed: str | None = None
         self.last_good_u = self.u0
         self.abort_requested = False
         # set by the supervisor each scan for the safety net
@@ -348,7 +369,6 @@ class LoopData:
         "time_constant",
         "noise_std",
         "noise_time_constant",
-        "results",
         "max_dev_y",
         "max_dev_u",
         "outcome",
@@ -360,11 +380,19 @@ class LoopData:
         "ne107",
         "last_good_u",
         "alarm",
+        "supervise",
+        "redo_request",
+        "ne107_installed",
     )
 
     def state(self) -> dict[str, Any]:
         """The JSON state to checkpoint (the history comes back from the stored samples)."""
         d = {key: getattr(self, key) for key in self._STATE_KEYS}
+        d["outcome"] = None if self.outcome is None else str(self.outcome)
+        d["results"] = self.results.to_json()
+        d["installation"] = self.installation.to_json()
+        d["diagnosis"] = self.diagnosis.to_json()
+        d["supervision"] = self.supervision.to_json()
         exp = self.experiment
         d["experiment"] = (
             None
@@ -382,6 +410,11 @@ class LoopData:
     def restore(self, state: dict[str, Any]) -> None:
         for key in self._STATE_KEYS:
             setattr(self, key, state[key])
+        self.outcome = None if state["outcome"] is None else Outcome(state["outcome"])
+        self.results = Results.from_json(state["results"])
+        self.installation = InstallationState.from_json(state["installation"])
+        self.diagnosis = DiagnosisState.from_json(state["diagnosis"])
+        self.supervision = SupervisionState.from_json(state["supervision"])
         e = state.get("experiment")
         self.experiment = None if e is None else Experiment(**e)
 

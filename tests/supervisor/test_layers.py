@@ -49,3 +49,9 @@ def test_no_supervisor_module_imports_a_layer_above_it() -> None:
     assert len(files) >= 6
     found = {str(f.relative_to(root)): offending(imported_modules(f)) for f in files}
     assert {k: v for k, v in found.items() if v} == {}
+
+
+def test_every_supervisor_module_is_under_600_lines() -> None:
+    root = Path(loopdoctor.supervisor.__file__).parent
+    lengths = {f.name: len(f.read_text(encoding="utf-8").splitlines()) for f in root.rglob("*.py")}
+    assert {k: n for k, n in lengths.items() if n >= 600} == {}

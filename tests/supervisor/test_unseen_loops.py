@@ -150,4 +150,4 @@ def test_a_gain_grown_past_the_margin_is_diagnosed_and_retuned() -> None:
     later = [e for e in events if e["kind"] == "oscillation" and e["t"] > retuned["t"]]
     assert later == []
     d = out.supervisor.data
-    assert d.rt.mode == "auto" and d.rt.r == pytest.approx(d.results["_setpoint"])
+    assert d.rt.mode == "auto" and d.rt.r == pytest.approx(d.supervision.setpoint)

@@ -9,6 +9,9 @@
 
 (function () {
   const RETAIN = 100000;          // samples kept in the page
+  // the experiments by their record's kind (loopdoctor.supervisor.results.EXPERIMENT_NAMES)
+  const EXPERIMENT_NAMES = {noise: "noise estimate", steps: "step test", ramp: "ramp test",
+    relay: "relay experiment", setpoint_step: "setpoint step", manual_check: "manual check"};
   const REVIEWS = {"Install/StepsReview": "steps", "Install/RampReview": "ramp",
                    "Install/RelayReview": "relay"};
   const NE107 = {good: "good", failure: "failure", function_check: "function check",
@@ -613,7 +616,7 @@
         const v = d.value != null ? " " + d.value : "";
         return e.action + v + " — " + e.who + " (" + e.origin + ")";
       }
-      case "experiment_started": return e.experiment.replace(/_/g, " ") + " experiment starts";
+      case "experiment_started": return (EXPERIMENT_NAMES[e.experiment] || e.experiment.replace(/_/g, " ")) + " starts";
       case "experiment_ended": return "experiment " + e.status + (e.reason ? ": " + e.reason : "");
       default: return e.text || "";
     }

@@ -1,0 +1,239 @@
+"""The safety net around every experiment (the paper's Figure 10), and analysed steps.
+
+:func:`guarded` makes a procedure step that runs an experiment with the safety
+net as exception transitions:
+
+- operator abort → ``Aborted`` (manual at the operating point);
+- a sensor fault, or a link down too long → hold the last good output in
+  manual, wait for the sensor, then recover and redo;
+- y or u outside the allowed deviations, a record that cannot be used (a load
+  disturbance), or a resume after a crash → back to the operating point in
+  manual, wait for stationarity and redo, at most :data:`MAX_REDOS` times, with
+  a smaller amplitude after a deviation.
+
+Each guarded experiment counts its redos in a :class:`~loopdoctor.supervisor.state.Redo`
+of the procedure that runs it.  :func:`analysed` makes the pair of steps that
+start an analysis job and apply its value.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from loopdoctor.sfc import ChartBuilder, Ctx, Procedure
+from loopdoctor.supervisor import rest as at_rest
+from loopdoctor.supervisor.data import LoopData
+from loopdoctor.supervisor.state import Redo, RedoReason
+
+__all__ = ["MAX_REDOS", "C", "acknowledged", "analysed", "guarded", "redo_asked"]
+
+C = Ctx[LoopData]
+
+#: How many times an aborted experiment is redone before the procedure gives up.
+MAX_REDOS = 3
+
+#: The experiments during which y and u must stay in their allowed band.
+BANDED = ("noise", "steps", "ramp", "relay")
+
+
+def acknowledged(c: C) -> bool:
+    """The operator acknowledged the result (at once when unattended)."""
+    return c.data.unattended or c.event("acknowledge")
+
+
+def redo_asked(c: C) -> bool:
+    """The operator asked to redo the experiment."""
+    return c.event("redo")
+
+
+def analysed(
+    p: Procedure[LoopData],
+    step: str,
+    prepare: Callable[[C], Callable[[], Any]],
+    apply: Callable[[C, Any], None],
+    text: str,
+) -> str:
+    """Step ``step`` starts an analysis, ``step + "Report"`` applies it; returns that name.
+
+    ``prepare`` runs in the scan thread and returns the job, a pure function of
+    a snapshot of the record; the job runs at once in simulated time and in a
+    worker thread when the scans are paced (a ramp fit takes seconds: the loop
+    must not stall meanwhile).  ``apply`` gets the job's value in the scan thread.
+    """
+    key = f"{p.name}/{step}"
+    done = f"{step}Report"
+
+    def start(c: C) -> None:
+        try:
+            job = prepare(c)
+        except Exception as exc:  # the record cannot even be prepared: report it as failed
+            c.data.analyse(key, _raiser(exc))
+            return
+        c.data.analyse(key, job)
+
+    def finish(c: C) -> None:
+        try:
+            res = c.data.analysis_result(key)
+        except Exception as exc:  # an analysis that fails ends the experiment, not the run
+            _analysis_failed(c, p.name, exc)
+            return
+        apply(c, res)
+
+    p.step(step, S=start, text=text)
+    p.step(done, S=finish)
+    p.transition(step, done, lambda c: c.data.analysis_ready(key))
+    return done
+
+
+def _raiser(exc: Exception) -> Callable[[], Any]:
+    def job() -> Any:
+        raise exc
+
+    return job
+
+
+def _analysis_failed(c: C, experiment: str, exc: Exception) -> None:
+    """The experiment's analysis raised: record why, end the experiment as failed.
+
+    The procedure then ends with ``{"failed": reason}``, and the safety net of the
+    calling step gives up with that reason (the outcome ``failed``), the loop in
+    manual at the operating point; nothing recorded is lost.
+    """
+    d = c.data
+    reason = f"the {experiment.replace('_', ' ')} analysis failed: {exc}"
+    d.rt.set_manual(d.u0)
+    d.end("aborted", None, reason)
+    d.aborts.append({"t": d.t, "experiment": experiment, "reason": reason})
+    d.event("abort", experiment=experiment, reason=reason, action="manual at u0; give up")
+    c.set_result({"failed": reason})
+
+
+_FAULT_TEXT = {
+    "offline": "sensor fault: the measurement is flagged bad (offline)",
+    "nan": "sensor fault: the measurement is not a number",
+    "frozen": "sensor fault: the measurement is frozen",
+    "spike": "sensor fault: a spike in the measurement",
+}
+
+
+def _safety(c: C) -> str | None:
+    d = c.data
+    if d.link_lost:
+        return "the link to the plant has been down too long"
+    if d.sensor_fault is not None:
+        return _FAULT_TEXT.get(d.sensor_fault, f"sensor fault: {d.sensor_fault}")
+    return None
+
+
+def _recoverable(c: C) -> tuple[RedoReason, str] | None:
+    d = c.data
+    if d.resumed:
+        return RedoReason.RESUMED, "the run was resumed after a crash"
+    if d.experiment is not None and d.experiment.kind in BANDED:
+        why = d.outside_band()
+        if why:
+            return RedoReason.DEVIATION, why
+    if d.redo_request:
+        return RedoReason.INCONSISTENT, d.redo_request
+    return None
+
+
+def guarded(
+    b: ChartBuilder[LoopData] | Procedure[LoopData],
+    name: str,
+    procedure: Procedure[LoopData],
+    next_step: str,
+    *,
+    give_up: str,
+    redo: Callable[[LoopData], Redo],
+    text: str = "",
+    on_deviation: Callable[[LoopData], None] | None = None,
+    args: Callable[[C], dict[str, Any]] | None = None,
+) -> None:
+    """An experiment step with the safety net: abort, hold on sensor faults, recover and redo.
+
+    ``redo`` gives the experiment's counters in its procedure's state; a
+    procedure with a ``scale`` parameter is called with the amplitude scale.
+    ``on_deviation`` runs before a redo after y or u left the band.
+    """
+    hold, recover = f"{name}Hold", f"{name}Recover"
+
+    def call_args(c: C) -> dict[str, Any]:
+        a = args(c) if args is not None else {}
+        if "scale" in procedure.params:
+            a = {**a, "scale": redo(c.data).scale}
+        return a
+
+    def start_hold(c: C) -> None:
+        d = c.data
+        why = _safety(c) or "sensor fault"
+        d.rt.to_manual()  # keeps the last output
+        d.end("aborted", None, why)
+        d.aborts.append({"t": d.t, "experiment": name, "reason": why})
+        d.event("abort", experiment=name, reason=why, action="manual at the last good output")
+        c.set(f"{hold}_k", d.k)
+
+    def start_recover(c: C) -> None:
+        d = c.data
+        reason, why = _recoverable(c) or (
+            RedoReason.SENSOR,
+            "the sensor is good again after a fault",
+        )
+        d.resumed = False
+        d.redo_request = None
+        if reason is RedoReason.DEVIATION and on_deviation is not None:
+            on_deviation(d)
+        redo(d).redone(reason)
+        d.rt.set_manual(d.u0)
+        if d.experiment is not None:
+            d.end("aborted", None, why)
+        d.aborts.append({"t": d.t, "experiment": name, "reason": why})
+        d.event("abort", experiment=name, reason=why, action="back to the operating point, redo")
+        c.set(f"{recover}_k", d.k)
+
+    def again(c: C) -> None:
+        d = c.data
+        # a redone noise estimate starts afresh, not with the stationary wait before it
+        c.locals.pop("stationary_k", None)
+        # the operating point may have moved (a load): y0 is where y rests now at u0
+        if d.y0 is not None and d.noise_std is not None:
+            recent = d.recent_y(d.time_scale)
+            if recent.size:
+                d.y0 = float(recent.mean())
+
+    b.procedure_step(name, procedure, returns_to=name, text=text, args=call_args)
+    b.step(hold, S=start_hold, text="manual at the last good output")
+    b.step(recover, S=start_recover, X=again, text="manual at u0; redo")
+    b.exception(name, "Aborted", lambda c: c.data.abort_requested, priority=1, label="abort")
+    b.exception(name, hold, lambda c: _safety(c) is not None, priority=2, label="sensor fault")
+    b.exception(name, recover, lambda c: _recoverable(c) is not None, priority=3, label="deviation")
+    abort = lambda c: c.data.abort_requested  # noqa: E731
+    b.transition(hold, "Aborted", abort, priority=0)
+    b.transition(recover, "Aborted", abort, priority=0)
+    b.transition(
+        hold,
+        recover,
+        lambda c: (
+            _safety(c) is None
+            and c.t(hold) >= c.data.time_scale
+            and at_rest.stationary(c.data, int(c.locals[f"{hold}_k"]), c.data.time_scale)
+        ),
+    )
+    b.transition(recover, give_up, lambda c: redo(c.data).count > MAX_REDOS, priority=1)
+    b.transition(
+        recover,
+        name,
+        lambda c: (
+            at_rest.stationary(c.data, int(c.locals[f"{recover}_k"]), 1.5 * c.data.time_scale)
+            or at_rest.timed_out(c.data, int(c.locals[f"{recover}_k"]))
+        ),
+        priority=2,
+    )
+
+    def failed(c: C) -> bool:
+        value = c.locals.get(name)
+        return isinstance(value, dict) and "failed" in value
+
+    b.transition(name, give_up, failed, priority=1)
+    b.transition(name, next_step, lambda c: not failed(c), priority=2)

@@ -1,0 +1,458 @@
+"""The paper's experiments as Grafcet procedures: noise estimate, step test, ramp test,
+relay experiment and setpoint step.
+
+Each is called from a procedure step guarded by the safety net
+(:mod:`loopdoctor.supervisor.net`); the ones that scale their amplitude after
+a deviation take it as the parameter ``scale``.  They say *when*;
+:mod:`loopdoctor.supervisor.experiments` and :mod:`loopdoctor.supervisor.tuning`
+say what.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import cache
+
+import numpy as np
+
+from loopdoctor.analysis.step import bracket_step_size
+from loopdoctor.sfc import Procedure
+from loopdoctor.supervisor import experiments as ex
+from loopdoctor.supervisor import rest as at_rest
+from loopdoctor.supervisor import tuning as tn
+from loopdoctor.supervisor.data import LoopData
+from loopdoctor.supervisor.net import C, analysed
+from loopdoctor.supervisor.results import RampTest, RelayExperiment, StepTest
+
+__all__ = [
+    "MAX_STEP_ATTEMPTS",
+    "noise_procedure",
+    "ramp_procedure",
+    "relay_procedure",
+    "setpoint_step_procedure",
+    "step_series_procedure",
+]
+
+#: Redos of the first step before the step test gives up (1.6^6 ≈ 17: an invisible
+#: response grows past an estimate 15 times too large, or a valve's dead zone).
+MAX_STEP_ATTEMPTS = 6
+
+
+@cache
+def noise_procedure() -> Procedure[LoopData]:
+    """The noise estimate: record y at rest in manual at u0."""
+    p = Procedure[LoopData]("noise", params=("since",), description="the noise estimate")
+
+    def start(c: C) -> None:
+        d = c.data
+        d.rt.set_manual(d.u0)
+        d.begin("noise")
+        # the stationary wait before belongs to the record (params: its first sample)
+        c.set("k", int(c.params.get("since", d.k)))
+        c.set("duration", at_rest.noise_duration(d))
+
+    def analyse(c: C) -> None:
+        d = c.data
+        out = at_rest.noise_result(d, int(c.locals["k"]))
+        d.noise_std = out.estimate.std
+        d.noise_time_constant = out.estimate.time_constant
+        d.y0 = out.estimate.mean
+        if out.load is not None:
+            d.redo_request = out.load  # the safety net redoes the record
+            return
+        d.results.noise = out.result
+        d.end("done", out.result.as_dict())
+        d.event("result", experiment="noise", text=f"noise std {out.result.noise_std:.3g}")
+
+    p.step("Collect", initial=True, S=start, text="u = u0; record y")
+    p.step("Analyse", S=analyse, text="noise std, y0")
+    p.step("Done", final=True)
+    p.transition(
+        "Collect",
+        "Analyse",
+        lambda c: (
+            c.t("Collect") >= float(c.locals["duration"])
+            and at_rest.noise_enough(
+                c.data, int(c.locals["k"]), c.t("Collect") / float(c.locals["duration"])
+            )
+        ),
+    )
+    p.transition("Analyse", "Done", lambda c: c.data.redo_request is None)
+    return p
+
+
+def _settle_step(
+    p: Procedure[LoopData], name: str, command: Callable[[C], float], text: str
+) -> None:
+    """A step that applies u = command(c) and is left once y has settled."""
+
+    def enter(c: C) -> None:
+        d = c.data
+        c.set(f"{name}_y", float(np.mean(d.recent_y(d.time_scale))) if d.history.y else None)
+        c.set(f"{name}_k", d.k + 1)  # the first sample with the new u
+        d.rt.set_manual(command(c))
+        times = list(c.locals.get("step_times", []))
+        times.append(d.t + d.h)
+        c.set("step_times", times)
+
+    p.step(name, S=enter, text=text)
+
+
+@cache
+def step_series_procedure() -> Procedure[LoopData]:
+    """The step test: the paper's four open-loop steps (Figure 3); the first finds the size."""
+    p = Procedure[LoopData](
+        "step_series", params=("scale",), description="the step test: gain, time scales, backlash"
+    )
+
+    def plan(c: C) -> None:
+        d = c.data
+        a, direction = ex.plan_first_step(d, scale=float(c.params["scale"]))
+        c.set("a", a)
+        c.set("dir", direction)
+        c.set("attempts", 0)
+        c.set("trials", [])
+        c.set("k0", d.k)
+        c.set("step_times", [])
+        d.begin("steps", step_size=a, direction=direction)
+
+    def u_first(c: C) -> float:
+        return c.data.u0 + int(c.locals["dir"]) * float(c.locals["a"])
+
+    def u_third(c: C) -> float:
+        return c.data.u0 - int(c.locals["dir"]) * float(c.locals["a"])
+
+    def judge(c: C) -> None:
+        d = c.data
+        k_step = int(c.locals["First_k"])
+        k_before = max(
+            int(c.locals.get("k_rest", c.locals["k0"])), k_step - round(2 * d.time_scale / d.h)
+        )
+        v = ex.first_step_verdict(d, k_before, k_step)
+        c.set("verdict", v)
+        if v["accept"]:
+            # remembered for a redo of the step test (scaled down if y then left its band)
+            d.installation.step_size = float(c.locals["a"]) / float(c.params["scale"])
+        else:
+            trials = [
+                *c.locals.get("trials", []),
+                [float(c.locals["a"]), abs(float(v["delta_y"])), v["verdict"]],
+            ]
+            c.set("trials", trials)
+            size = bracket_step_size(
+                [(t[0], t[1], t[2]) for t in trials], float(v["next_size"]), float(v["target"])
+            )
+            a, direction = ex.plan_first_step(d, size)
+            c.set("a", a)
+            c.set("dir", direction)
+            c.set("attempts", int(c.locals["attempts"]) + 1)
+            d.event("step_size", text=v["reason"], next_size=a)
+
+    def back(c: C) -> None:
+        d = c.data
+        d.rt.set_manual(d.u0)
+        c.set("Back_k", d.k)
+
+    def rest(c: C) -> None:
+        c.set("k_rest", c.data.k)
+
+    def prepare(c: C) -> Callable[[], StepTest]:
+        rec = ex.step_series_record(
+            c.data, int(c.locals["k0"]), [float(v) for v in c.locals["step_times"]]
+        )
+        return lambda: ex.step_series_result(rec)
+
+    def apply(c: C, res: StepTest) -> None:
+        d = c.data
+        if res.consistency is not None and res.consistency > ex.CONSISTENCY_LIMIT:
+            # the four levels do not fit one gain and one play: a load disturbance, or
+            # a stage that had not settled; the safety net redoes the step test
+            d.redo_request = (
+                f"the four step levels do not fit one gain and one play "
+                f"(misfit {res.consistency:.1f} standard errors): a load disturbance?"
+            )
+            return
+        weak = ex.step_series_weak(d, res, int(c.locals["k0"]))
+        if weak:
+            # e.g. steps inside a sticky valve's band: redone with steps twice as large
+            d.redo_request = weak
+            d.installation.step_size = 2.0 * float(res.step_size or 0.0)
+            return
+        # the step test's model replaces the first step's (which sized it) for what follows
+        assert res.static_gain is not None
+        d.gain = float(res.static_gain)
+        d.dead_time = max(float(res.dead_time or 0.0), 0.0)
+        d.time_constant = max(float(res.time_constant or 0.0), d.h)
+        d.results.step_test = res
+        doc = res.as_dict()
+        d.end("done", doc)
+        d.event(
+            "result",
+            experiment="steps",
+            text=(
+                f"static gain {res.static_gain:.3g}, backlash {res.backlash:.3g} %"
+                f"{' (significant)' if res.backlash_significant else ''}, "
+                f"dead time {res.dead_time:.3g} s, time constant {res.time_constant:.3g} s"
+            ),
+        )
+        c.set_result(doc)
+
+    def fail(c: C) -> None:
+        c.data.end("aborted", None, "the first step could not be sized")
+        c.set_result({"failed": "the first step could not be given a suitable size"})
+
+    p.step("Plan", initial=True, S=plan, text="size a from the estimates")
+    _settle_step(p, "First", u_first, "u = u0 ∓ a")
+    p.step("Judge", S=judge, text="step too small/large?")
+    p.step("Back", S=back, text="u = u0, redo")
+    p.step("Rest", S=rest)
+    _settle_step(p, "Second", lambda c: c.data.u0, "u = u0")
+    _settle_step(p, "Third", u_third, "u = u0 ± a")
+    _settle_step(p, "Fourth", lambda c: c.data.u0, "u = u0 (reversed)")
+    reported = analysed(p, "Analyse", prepare, apply, "gain, L, T, backlash")
+    p.step("Done", final=True)
+    p.step("Failed", final=True, S=fail)
+
+    def settled(name: str) -> Callable[[C], bool]:
+        def cond(c: C) -> bool:
+            k = int(c.locals[f"{name}_k"])
+            y = c.locals.get(f"{name}_y")
+            return at_rest.settled(c.data, k, None if y is None else float(y)) or at_rest.timed_out(
+                c.data, k
+            )
+
+        return cond
+
+    p.transition("Plan", "First")
+    p.transition("First", "Judge", settled("First"))
+    p.transition(
+        "Judge", "Failed", lambda c: int(c.locals["attempts"]) > MAX_STEP_ATTEMPTS, priority=1
+    )
+    p.transition("Judge", "Back", lambda c: not c.locals["verdict"]["accept"], priority=2)
+    p.transition("Judge", "Second", lambda c: bool(c.locals["verdict"]["accept"]), priority=3)
+    p.transition(
+        "Back",
+        "Rest",
+        lambda c: (
+            at_rest.stationary(c.data, int(c.locals["Back_k"]), 1.5 * c.data.time_scale)
+            or at_rest.timed_out(c.data, int(c.locals["Back_k"]))
+        ),
+    )
+    p.transition("Rest", "First")
+    p.transition("Second", "Third", settled("Second"))
+    p.transition("Third", "Fourth", settled("Third"))
+    p.transition("Fourth", "Analyse", settled("Fourth"))
+    p.transition(reported, "Done", lambda c: c.data.redo_request is None)
+    return p
+
+
+def ramp_text(res: RampTest) -> str:
+    """The ramp test's finding in one line."""
+    if res.stiction:
+        return f"stiction S = {res.stiction_size:.3g} %" + (
+            f", slip jump J = {res.slip_jump:.3g} %" if res.slip_jump is not None else ""
+        )
+    if res.kind == "backlash":
+        return f"no stiction: a backlash of {res.backlash:.3g} %, no slip jump"
+    return "no stiction, no backlash: the valve follows u smoothly"
+
+
+@cache
+def ramp_procedure() -> Procedure[LoopData]:
+    """The ramp test: u ramped slowly up and down around u0 (Figures 4 and 9)."""
+    p = Procedure[LoopData](
+        "ramp_test", params=("scale",), description="the ramp test: PV against u"
+    )
+
+    def start(c: C) -> None:
+        d = c.data
+        design = ex.ramp_design(d, float(c.params["scale"]))
+        c.set("k", d.k)
+        c.set("breakpoints", [list(b) for b in design.breakpoints])
+        c.set("duration", design.duration)
+        d.begin("ramp", sweep=design.sweep, slope=design.slope, hold_time=design.hold_time)
+
+    def drive(c: C) -> None:
+        pts = c.locals["breakpoints"]
+        tt = c.t("Run") + c.data.h
+        u = float(np.interp(tt, [q[0] for q in pts], [q[1] for q in pts]))
+        c.data.rt.set_manual(u)
+
+    def prepare(c: C) -> Callable[[], ex.RampOutcome]:
+        rec = ex.ramp_record(c.data, int(c.locals["k"]))
+        return lambda: ex.ramp_result(rec)
+
+    def apply(c: C, out: ex.RampOutcome) -> None:
+        d = c.data
+        res = out.test
+        # the installation's ramp test stays in the commission document
+        if d.installed_at is None:
+            d.results.ramp_test, d.results.valve = res, out.valve
+        else:
+            d.diagnosis.ramp_test, d.diagnosis.valve = res, out.valve
+        doc = res.as_dict()
+        d.end("done", doc)
+        d.event("result", experiment="ramp", text=ramp_text(res))
+        c.set_result(doc)
+
+    p.step("Start", initial=True, S=start, text="design slope and sweep")
+    p.step("Run", P=drive, text="ramp up, down, up")
+    reported = analysed(p, "Analyse", prepare, apply, "fit valve model: S, J")
+    p.step("Done", final=True)
+    p.transition("Start", "Run")
+    p.transition("Run", "Analyse", lambda c: c.t("Run") >= float(c.locals["duration"]))
+    p.transition(reported, "Done")
+    return p
+
+
+@cache
+def relay_procedure() -> Procedure[LoopData]:
+    """The relay experiment around the operating point (Figure 7): Ku, Tu."""
+    p = Procedure[LoopData](
+        "relay", params=("scale",), description="the relay experiment: the Nyquist point"
+    )
+
+    def start(c: C) -> None:
+        d = c.data
+        plan = ex.relay_start(d, float(c.params["scale"]))
+        c.set("k", d.k + 1)  # the first sample with the relay's output
+        c.set("switches", 0)
+        c.set("adapted", 0)
+        c.set("converged", False)
+        d.begin("relay", **plan)
+        y0 = d.y0 if d.y0 is not None else float(np.mean(d.recent_y(d.time_scale)))
+        d.rt.start_relay(
+            setpoint=y0,
+            bias=d.u0,
+            amplitude=plan["amplitude"],
+            hysteresis=plan["hysteresis"],
+            direction=int(plan["direction"]),
+        )
+
+    def watch(c: C) -> None:
+        d = c.data
+        relay = d.rt.relay
+        if relay is None:
+            return
+        n = relay.switch_count
+        if n == int(c.locals["switches"]):
+            return
+        c.set("switches", n)
+        up = ex.relay_update(d, int(c.locals["k"]), int(c.locals["adapted"]))
+        if up.get("adapted"):
+            c.set("adapted", int(up["adapted"]))
+            if up.get("amplitude") is not None:
+                d.rt.set_relay_amplitude(float(up["amplitude"]))
+                d.event("relay_amplitude", amplitude=float(up["amplitude"]))
+        if up.get("converged"):
+            c.set("converged", True)
+
+    def prepare(c: C) -> Callable[[], RelayExperiment]:
+        rec = ex.relay_record(c.data, int(c.locals["k"]))
+        return lambda: ex.relay_result(rec)
+
+    def apply(c: C, res: RelayExperiment) -> None:
+        d = c.data
+        d.results.relay = res
+        doc = res.as_dict()
+        d.end("done", doc)
+        d.event(
+            "result",
+            experiment="relay",
+            text=f"Ku = {res.ultimate_gain:.4g}, Tu = {res.ultimate_period:.4g} s",
+        )
+        c.set_result(doc)
+
+    def fail(c: C) -> None:
+        c.data.rt.set_manual(c.data.u0)
+        c.data.end("aborted", None, "the relay oscillation did not converge")
+        c.set_result({"failed": "the relay oscillation did not converge"})
+
+    p.step("Start", initial=True, S=start, text="relay ±d around u0, hysteresis from noise")
+    p.step("Oscillate", P=watch, text="adapt d; wait for convergence")
+    reported = analysed(p, "Analyse", prepare, apply, "Ku, Tu")
+    p.step("Done", final=True)
+    p.step("Failed", final=True, S=fail)
+    p.transition("Start", "Oscillate")
+    p.transition("Oscillate", "Analyse", lambda c: bool(c.locals["converged"]), priority=1)
+    p.transition(
+        "Oscillate",
+        "Failed",
+        lambda c: c.t("Oscillate") > 60.0 * c.data.time_scale,
+        priority=2,
+    )
+    p.transition(reported, "Done")
+    return p
+
+
+@cache
+def setpoint_step_procedure() -> Procedure[LoopData]:
+    """The setpoint step: the loop closed by a temporary Ziegler–Nichols PI; Δr gives Kp."""
+    p = Procedure[LoopData](
+        "setpoint_step", description="the setpoint step in closed loop: the static gain"
+    )
+
+    def rest(c: C) -> None:
+        d = c.data
+        d.rt.set_manual(d.u0)
+        c.set("k_rest", d.k)
+
+    def close(c: C) -> None:
+        d = c.data
+        zn = tn.temporary_controller(d)
+        y0 = d.y0 if d.y0 is not None else float(np.mean(d.recent_y(d.time_scale)))
+        d.rt.set_auto(zn, setpoint=y0)
+        c.set("k", d.k)
+        dr = tn.setpoint_step_size(d)
+        c.set("dr", dr)
+        d.begin("setpoint_step", controller=zn.as_dict(), setpoint_change=dr)
+
+    def step(c: C) -> None:
+        d = c.data
+        c.set("k_step", d.k + 1)
+        y0 = d.y0 if d.y0 is not None else d.rt.r
+        d.rt.set_setpoint(y0 + float(c.locals["dr"]))
+
+    def analyse(c: C) -> None:
+        d = c.data
+        res = tn.setpoint_step_result(d, int(c.locals["k"]), int(c.locals["k_step"]))
+        d.results.setpoint_step = res
+        doc = res.as_dict()
+        d.end("done", doc)
+        d.event("result", experiment="setpoint_step", text=f"static gain {res.static_gain:.3g}")
+        c.set_result(doc)
+
+    def cl_time(c: C) -> float:
+        return tn.closed_loop_time(c.data)
+
+    p.step("Rest", initial=True, S=rest, text="manual at u0 until at rest")
+    p.step("Close", S=close, text=f"temporary {tn.TEMPORARY_CONTROLLER} (b = 0), r = y0")
+    p.step("Step", S=step, text="r = y0 + Δr")
+    p.step("Analyse", S=analyse, text="Kp = Δy/Δu")
+    p.step("Done", final=True)
+    p.transition(
+        "Rest",
+        "Close",
+        lambda c: (
+            at_rest.stationary(c.data, int(c.locals["k_rest"]), c.data.time_scale)
+            or c.t("Rest") > 8.0 * c.data.time_scale
+        ),
+    )
+    p.transition(
+        "Close",
+        "Step",
+        lambda c: (
+            tn.closed_loop_settled(c.data, int(c.locals["k"]), 2.0 * cl_time(c))
+            or c.t("Close") > 10.0 * cl_time(c)
+        ),
+    )
+    p.transition(
+        "Step",
+        "Analyse",
+        lambda c: (
+            tn.closed_loop_settled(c.data, int(c.locals["k_step"]), 4.0 * cl_time(c))
+            or c.t("Step") > 12.0 * cl_time(c)
+        ),
+    )
+    p.transition("Analyse", "Done")
+    return p

@@ -1,0 +1,138 @@
+"""Is y at rest? Stationarity, settling, time-outs, and the noise estimate.
+
+What the charts ask while they wait: y at rest before an experiment, a step's
+response settled, a wait that lasted too long; and the noise estimate from y
+at rest in manual at u0.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from loopdoctor.analysis.noise import NoiseEstimate as RawNoise
+from loopdoctor.analysis.noise import check_stationarity, estimate_noise, stationarity_window
+from loopdoctor.supervisor.data import LoopData
+from loopdoctor.supervisor.results import NoiseEstimate, rounded
+
+__all__ = [
+    "NoiseOutcome",
+    "noise_duration",
+    "noise_enough",
+    "noise_result",
+    "settled",
+    "stationary",
+    "timed_out",
+]
+
+_round = rounded
+
+
+# ----------------------------------------------------------------------------- stationarity
+
+
+def stationary(data: LoopData, k_from: int, min_time: float = 0.0) -> bool:
+    """Is y stationary over the newest window since sample ``k_from``?
+
+    Before the noise has been estimated its level comes from the same window
+    (detrended), which is what an operator judging stationarity does by eye.
+    """
+    elapsed = data.t - data.history.t[data.index(k_from)] if data.history.t else 0.0
+    if elapsed < min_time:
+        return False
+    _, y, _, _ = data.window(k_from)
+    y = y[np.isfinite(y)]
+    scale = data.time_scale
+    if data.noise_std is None:
+        if y.size < 20:
+            return False
+        est = estimate_noise(y[-max(20, round(2 * scale / data.h)) :], data.h)
+        sigma, tau = max(est.std, 1e-12), est.time_constant
+    else:
+        sigma, tau = data.noise, data.noise_time_constant
+    win = stationarity_window(scale, data.h, tau)
+    if elapsed < win or y.size < 3:
+        return False
+    st = check_stationarity(y, data.h, sigma, scale, noise_time_constant=tau, window=win)
+    return st.stationary
+
+
+def settled(data: LoopData, k_step: int, y_before: float | None) -> bool:
+    """Has the response to the step at ``k_step`` settled?
+
+    Stationary over the newest window, and either y has visibly moved from
+    ``y_before`` or so much time has passed (five time scales) that a tiny
+    response is all there is: a flat y during an underestimated dead time is
+    not mistaken for the end of the response.
+    """
+    elapsed = data.t - data.history.t[data.index(k_step)]
+    scale = data.time_scale
+    if elapsed < 1.5 * scale:
+        return False
+    if not stationary(data, k_step):
+        return False
+    if y_before is None or elapsed > 5.0 * scale:
+        return True
+    recent = data.recent_y(min(elapsed, scale))
+    return bool(abs(float(np.mean(recent)) - y_before) > 4.0 * data.noise)
+
+
+def timed_out(data: LoopData, k_from: int, scales: float = 12.0) -> bool:
+    """More than ``scales`` time scales (of the operator's estimate, at least) since k_from."""
+    elapsed = data.t - data.history.t[data.index(k_from)]
+    guess = data.setup.estimated_delay + data.setup.estimated_time_constant
+    return elapsed > scales * max(data.time_scale, guess)
+
+
+# ----------------------------------------------------------------------------- noise estimate
+
+
+def noise_duration(data: LoopData) -> float:
+    """How long to record the noise, s: four time scales, at least 200 samples."""
+    return max(4.0 * data.time_scale, 200.0 * data.h)
+
+
+def noise_enough(data: LoopData, k_from: int, stretch: float) -> bool:
+    """Enough noise data: 40 effective (independent) samples, or three times the planned time."""
+    if stretch >= 3.0:
+        return True
+    _, y, _, _ = data.window(k_from)
+    y = y[np.isfinite(y)]
+    if y.size < 20:
+        return False
+    return estimate_noise(y, data.h).effective_samples >= 40.0
+
+
+class NoiseOutcome(NamedTuple):
+    """The noise estimate, the analysis' unrounded estimate, and a load seen during it."""
+
+    result: NoiseEstimate
+    estimate: RawNoise
+    load: str | None
+
+
+def noise_result(data: LoopData, k_from: int) -> NoiseOutcome:
+    """Estimate the noise from y at rest since ``k_from``; a load shows as a level jump."""
+    _, y, _, _ = data.window(k_from)
+    y = y[np.isfinite(y)]
+    # a load during the record: the first and last thirds differ more than noise allows
+    third = y.size // 3
+    first, last = y[:third], y[-third:]
+    e1, e3 = estimate_noise(first, data.h), estimate_noise(last, data.h)
+    jump = float(np.mean(last) - np.mean(first))
+    se = math.hypot(e1.mean_std(first.size), e3.mean_std(last.size))
+    load = None
+    if abs(jump) > 5.0 * se and abs(jump) > 1.5 * min(e1.std, e3.std):
+        load = f"y moved by {jump:+.3g} during the noise record with u at rest: a load disturbance?"
+    est = estimate_noise(y, data.h)
+    res = NoiseEstimate(
+        noise_std=_round(est.std),
+        noise_std_uncertainty=_round(est.std_uncertainty),
+        noise_time_constant=_round(est.time_constant),
+        y0=_round(est.mean, 9),
+        drift_rate=_round(est.drift_rate),
+        samples=est.samples,
+    )
+    return NoiseOutcome(res, est, load)

@@ -1,0 +1,305 @@
+"""The experiments' results as typed values, and the causes and outcomes of a run.
+
+Each experiment of the paper's Section 2 ends with one frozen result: the
+noise estimate, the step test, the ramp test, the relay experiment, the
+setpoint step, the tuning, the manual check and the diagnosis.  Each has
+``as_dict`` (the JSON of the result document of LOOPFILE.md and of the session
+store's records, key for key) and ``from_dict`` (a checkpoint read back).
+
+Numbers are kept as the document gives them: six significant digits, a
+non-finite number as None (:func:`rounded`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from enum import StrEnum
+from typing import Any, Self
+
+from loopdoctor.control.params import PIDParameters
+
+__all__ = [
+    "EXPERIMENT_NAMES",
+    "Cause",
+    "Diagnosis",
+    "ManualCheck",
+    "ModelFit",
+    "NoiseEstimate",
+    "Outcome",
+    "RampTest",
+    "RelayExperiment",
+    "SetpointStep",
+    "StepTest",
+    "TuningResult",
+    "rounded",
+]
+
+
+def rounded(x: float | None, digits: int = 6) -> float | None:
+    """``x`` to ``digits`` significant digits; None for None, NaN or infinity."""
+    if x is None or not math.isfinite(x):
+        return None
+    return float(f"{x:.{digits}g}")
+
+
+#: The experiments by their record's kind, in the one vocabulary of the project.
+EXPERIMENT_NAMES = {
+    "noise": "noise estimate",
+    "steps": "step test",
+    "ramp": "ramp test",
+    "relay": "relay experiment",
+    "setpoint_step": "setpoint step",
+    "manual_check": "manual check",
+}
+
+
+class Cause(StrEnum):
+    """What a diagnosis found (the installation's valve check names the valve's)."""
+
+    EXTERNAL = "external"
+    VALVE_STICTION = "valve_stiction"
+    VALVE_BACKLASH = "valve_backlash"
+    CONTROLLER_TUNING = "controller_tuning"
+    UNKNOWN = "unknown"
+
+
+class Outcome(StrEnum):
+    """How an installation ended (the result document's ``"outcome"``)."""
+
+    TUNED = "tuned"
+    VALVE_BACKLASH = "valve_backlash"
+    VALVE_STICTION = "valve_stiction"
+    ABORTED = "aborted"
+    FAILED = "failed"
+
+
+class _Record:
+    """``as_dict``/``from_dict`` over the dataclass fields (tuples as lists)."""
+
+    __slots__ = ()
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            out[f.name] = _json(value)
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+        return cls(**{k: _tuple(v) for k, v in d.items() if k in names})
+
+
+def _json(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_json(v) for v in value]
+    return value
+
+
+def _tuple(value: Any) -> Any:
+    if isinstance(value, list):
+        return tuple(_tuple(v) for v in value)
+    return value
+
+
+@dataclass(frozen=True, slots=True)
+class NoiseEstimate(_Record):
+    """The noise estimate: y at rest in manual at u0.
+
+    ``noise_std`` and its uncertainty and ``y0`` in units of y; the noise's
+    correlation time ``noise_time_constant`` in s; ``drift_rate`` in units of y per s.
+    """
+
+    noise_std: float | None
+    noise_std_uncertainty: float | None
+    noise_time_constant: float | None
+    y0: float | None
+    drift_rate: float | None
+    samples: int
+
+
+@dataclass(frozen=True, slots=True)
+class StepTest(_Record):
+    """The step test: the paper's four open-loop steps.
+
+    Gains in units of y per %, backlash and step size in %, times in s,
+    ``hysteresis_y`` in units of y, ``consistency`` in standard errors.
+    ``step_times`` (s) and ``k_from`` (the first sample of the record) are the
+    document's ``_step_times`` and ``_k_from``.
+    """
+
+    static_gain: float | None
+    static_gain_uncertainty: float | None
+    backlash: float | None
+    backlash_uncertainty: float | None
+    backlash_significant: bool
+    dead_time: float | None
+    dead_time_uncertainty: float | None
+    time_constant: float | None
+    time_constant_uncertainty: float | None
+    hysteresis_y: float | None
+    step_size: float | None
+    direction: int
+    settled: bool
+    consistency: float | None
+    step_times: tuple[float, ...]
+    k_from: int
+
+    def as_dict(self) -> dict[str, Any]:
+        out = _Record.as_dict(self)
+        out["_step_times"] = out.pop("step_times")
+        out["_k_from"] = out.pop("k_from")
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        d = dict(d)
+        d["step_times"] = d.pop("_step_times")
+        d["k_from"] = d.pop("_k_from")
+        return super(StepTest, cls).from_dict(d)
+
+
+@dataclass(frozen=True, slots=True)
+class RampTest(_Record):
+    """The ramp test: stiction or backlash from slow ramps of u.
+
+    Sizes (stiction S, slip jump J, backlash) in %, ``gain`` in units of y per %.
+    """
+
+    stiction: bool
+    kind: str
+    stiction_size: float | None
+    stiction_uncertainty: float | None
+    slip_jump: float | None
+    slip_jump_visible: bool
+    backlash: float | None
+    backlash_uncertainty: float | None
+    fault: bool
+    likelihood_ratio: float | None
+    slip_likelihood_ratio: float | None
+    gain: float | None
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class RelayExperiment(_Record):
+    """The relay experiment: the ultimate point.
+
+    Ku in % per unit of y, Tu in s, ``amplitude`` (of y) in units of y,
+    ``relay_amplitude`` in %, ``harmonic_phase`` in degrees.  ``harmonics``
+    (the document's ``_harmonics``): G(iω) at 3ω and 5ω as (order, ω in rad/s,
+    Re, Im, standard error).
+    """
+
+    reliable: bool
+    ultimate_gain: float | None
+    ultimate_period: float | None
+    ultimate_gain_uncertainty: float | None
+    ultimate_period_uncertainty: float | None
+    amplitude: float | None
+    relay_amplitude: float | None
+    periods_used: int
+    describing_function_gain: float | None
+    harmonic_phase: float | None
+    corrected: bool
+    harmonics: tuple[tuple[float, ...], ...] = ()
+
+    def as_dict(self) -> dict[str, Any]:
+        out = _Record.as_dict(self)
+        out["_harmonics"] = out.pop("harmonics")
+        return out
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        d = dict(d)
+        d["harmonics"] = d.pop("_harmonics", [])
+        return super(RelayExperiment, cls).from_dict(d)
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointStep(_Record):
+    """The setpoint step in closed loop: the static gain (units of y per %).
+
+    ``setpoint_change`` and ``delta_y`` in units of y, ``delta_u`` in %,
+    ``overshoot`` a fraction of the setpoint change.
+    """
+
+    static_gain: float | None
+    static_gain_uncertainty: float | None
+    setpoint_change: float | None
+    delta_y: float | None
+    delta_u: float | None
+    overshoot: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class TuningResult(_Record):
+    """A controller from a tuning rule: the result document's ``"controller"``.
+
+    K in % per unit of y, Ti and Td in s (Ti None: no integral action), N and b
+    dimensionless, ``sample_time`` in s, ``predicted_ms`` the rule's predicted
+    maximum sensitivity.
+    """
+
+    K: float
+    Ti: float | None
+    Td: float
+    N: float
+    b: float
+    rule: str
+    robustness: Any
+    sample_time: float
+    predicted_ms: float | None
+
+    @property
+    def params(self) -> PIDParameters:
+        """The PID parameters for the real-time layer."""
+        return PIDParameters(K=self.K, Ti=self.Ti, Td=self.Td, N=self.N, b=self.b)
+
+
+@dataclass(frozen=True, slots=True)
+class ManualCheck(_Record):
+    """The manual check of an oscillation (``analysis.oscillation``).
+
+    ``amplitude`` and ``amplitude_before`` in units of y, ``iae_limit`` in units of y·s.
+    """
+
+    persists: bool
+    loaded_half_periods: int
+    amplitude: float | None
+    amplitude_before: float | None = None
+    iae_limit: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        out = _Record.as_dict(self)
+        if self.iae_limit is None and self.amplitude_before is None:
+            del out["amplitude_before"], out["iae_limit"]  # too short a record
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class Diagnosis(_Record):
+    """The diagnosis of an oscillation: its cause, and the valve's sizes (%) for stiction."""
+
+    cause: Cause
+    stiction_size: float | None = None
+    slip_jump: float | None = None
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Self:
+        return cls(Cause(d["cause"]), d.get("stiction_size"), d.get("slip_jump"))
+
+
+@dataclass(frozen=True, slots=True)
+class ModelFit(_Record):
+    """A FOPDT or SOPDT fitted to the open-loop experiments (gain in units of y per %,
+    delay and time constants in s, ``residual_rms`` in units of y)."""
+
+    structure: str
+    gain: float
+    delay: float
+    time_constants: tuple[float, ...]
+    residual_rms: float
