@@ -271,10 +271,7 @@ class ProcessModel:
         ModelInputError
             When a pole is complex.
         """
-        real, pairs = split_roots(self.poles)
-        if pairs:
-            raise ModelInputError("poles", list(self.poles), "has complex poles, no time constants")
-        return tuple(-1.0 / p for p in real)
+        return _real_time_constants("poles", self.poles)
 
     @property
     def zero_time_constants(self) -> tuple[float, ...]:
@@ -285,10 +282,7 @@ class ProcessModel:
         ModelInputError
             When a zero is complex.
         """
-        real, pairs = split_roots(self.zeros)
-        if pairs:
-            raise ModelInputError("zeros", list(self.zeros), "has complex zeros")
-        return tuple(-1.0 / z for z in real)
+        return _real_time_constants("zeros", self.zeros)
 
     def time_scale(self) -> float:
         """Average residence time Tar = L + Σ(−1/p) − Σ(−1/z), s (Åström & Hägglund 1995).
@@ -384,6 +378,14 @@ class ProcessModel:
     ) -> FloatArray:
         """y[k] − y(0⁻) for the held input u (u[k] over [t_k, t_k + h)), units of y."""
         return response.simulate(self, u, sample_time, u_initial)
+
+
+def _real_time_constants(name: str, roots: tuple[complex, ...]) -> tuple[float, ...]:
+    """−1/r for each root r, s, in the order given; a complex pair is an error."""
+    real, pairs = split_roots(roots)
+    if pairs:
+        raise ModelInputError(name, list(roots), "has complex roots, no time constants")
+    return tuple(-1.0 / r for r in real)
 
 
 def as_process_model(model: ProcessModel | LagModel | ProcessConfig) -> ProcessModel:
