@@ -89,9 +89,10 @@ def _ramp_command(design: RampDesign, h: float) -> np.ndarray:
 
 def run_case(loop: LoopFile, name: str, valve: str, noise: float) -> Case:
     """The procedure up to the verdict on one loop."""
-    out = run_session(loop, SessionOptions(stop_when=lambda d: "step_test" in d.results))
+    out = run_session(loop, SessionOptions(stop_when=lambda d: d.results.step_test is not None))
     data = out.supervisor.data
-    st = data.results["step_test"]
+    assert data.results.step_test is not None
+    st = data.results.step_test.as_dict()
     t = np.asarray(data.history.t)
     y = np.asarray(data.history.y)
     u = np.asarray(data.history.u)
