@@ -185,6 +185,8 @@ class Console:
         self.reports: dict[str, Path] = {}
         self._session: _Session | None = None
         self._lock = threading.Lock()
+        #: the answer accepted for the present decision point (see :meth:`act`)
+        self._answered: dict[tuple[Any, ...], tuple[str, str]] = {}
         self._aio: asyncio.AbstractEventLoop | None = None
         self._report_lock: asyncio.Lock | None = None
         self._closing = False
@@ -383,9 +385,22 @@ class Console:
             raise BadValue("value", value, f"{name} takes no value")
         if sess is None or phase != "running":
             raise Conflict(f"{name}: no session is running")
-        can = self.hub.state.get("can") or {}
+        state = self.hub.state
+        can = state.get("can") or {}
         if not can.get(name):
             raise Conflict(_why_not(name))
+        if name in DECISIONS:
+            # one answer per decision point: the state the answer was given for changes
+            # only when the scan thread has taken it, so a second answer would race it
+            key = _decision_point(state)
+            with self._lock:
+                given = self._answered.get(key)
+                if given is not None:
+                    raise Conflict(
+                        f"{name}: {given[0]} by {given[1]} was already accepted for this "
+                        "decision; one answer per decision"
+                    )
+                self._answered = {key: (name, who)}
         sess.commands.put(partial(self._command, sess, name, value, who, origin))
 
     def _command(
@@ -492,6 +507,16 @@ def _setup_dict(setup: Any) -> dict[str, Any]:
     d = asdict(setup)
     d["output_limits"] = list(d["output_limits"])
     return d
+
+
+#: The actions that answer a decision point of the procedure (one answer each).
+DECISIONS = ("confirm", "acknowledge", "redo")
+
+
+def _decision_point(state: dict[str, Any]) -> tuple[Any, ...]:
+    """What identifies the decision the console's state asks for: the prompt and the
+    sample at which it appeared (a redone experiment's review is a new decision)."""
+    return (state.get("prompt"), state.get("decision"), state.get("session"))
 
 
 def _why_not(name: str) -> str:

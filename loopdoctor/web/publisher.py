@@ -55,6 +55,8 @@ REVIEW_STEPS: dict[str, str] = {
     "Install/RampReview": "ramp",
     "Install/RelayReview": "relay",
 }
+#: The steps at which the procedure waits for one answer of the operator's.
+DECISION_STEPS: frozenset[str] = frozenset((CONFIRM_STEP, *REVIEW_STEPS))
 #: Supervision in automatic; the operator may take the loop to manual.
 AUTOMATIC_STEP = "Supervise/Automatic"
 #: Manual set by the operator in supervision; back with ``auto``.
@@ -226,6 +228,8 @@ class Publisher:
         self._scheduled = False
         self._sup: Supervisor | None = None
         self._active: tuple[str, ...] = ()
+        #: the sample at which the present decision point (confirm, review) became active
+        self._decision_k: int | None = None
         self._frames: list[dict[str, Any]] = []
         self._origin: float | None = None
         self._fixed: dict[str, Any] = {}
@@ -260,6 +264,7 @@ class Publisher:
         """The supervisor exists: its chart goes to the page (SVG + layout)."""
         self._sup = sup
         self._active = sup.engine.active()
+        self._decision_k = 0 if _prompt(self._active) is not None else None
         self._frames = _frames(sup)
         chart = {"svg": chart_to_svg(sup.chart), "layout": chart_layout(sup.chart)}
         with self._lock:
@@ -270,6 +275,10 @@ class Publisher:
         """A chart record that changed something (scan thread)."""
         if rec.activated or rec.deactivated:
             self._active = tuple(rec.active)
+            if _prompt(self._active) is not None and any(
+                a in DECISION_STEPS for a in rec.activated
+            ):
+                self._decision_k = k  # a new decision point: the operator may answer once
             if self._sup is not None:
                 self._frames = _frames(self._sup)
 
@@ -429,6 +438,7 @@ class Publisher:
             else {"kind": exp.kind, "k_start": exp.k_start, "t_start": exp.t_start},
             "can": allowed_actions(self._active, not sup.done),
             "prompt": _prompt(self._active),
+            "decision": self._decision_k if _prompt(self._active) is not None else None,
         }
         out.update(self._last)
         return out

@@ -346,3 +346,47 @@ def test_a_session_that_fails_is_reported_on_the_page(
         assert c.post("/api/start", json=PAPER_SETUP, headers=bearer(op)).status_code == 202
         state = wait_for(c, op, lambda s: s.get("session") == 2 and s.get("phase") == "running")
     assert srv.console.session_db is not None and srv.console.session_db.name == "console-2.db"
+
+
+def test_twenty_conflicting_answers_to_one_decision_exactly_one_accepted(
+    serve: Callable[..., ConsoleServer],
+) -> None:
+    """Acknowledge and redo sent together: one is accepted (202), the others get 409
+    with the reason; the store records one answer."""
+    import asyncio
+
+    srv = serve(speed=300.0)
+    op = srv.tokens.operator
+    with httpx.Client(base_url=srv.url) as c:
+        assert c.post("/api/start", json=PAPER_SETUP, headers=bearer(op)).status_code == 202
+        wait_for(c, op, lambda s: bool(s.get("can", {}).get("confirm")))
+        assert c.post("/api/actions/confirm", headers=bearer(op)).status_code == 202
+        wait_for(c, op, lambda s: bool(s.get("can", {}).get("acknowledge")), timeout=60.0)
+
+    async def storm() -> list[httpx.Response]:
+        async with httpx.AsyncClient(base_url=srv.url) as ac:
+            return await asyncio.gather(
+                *(
+                    ac.post(
+                        f"/api/actions/{'acknowledge' if i % 2 else 'redo'}",
+                        headers={**bearer(op), "X-Loopdoctor-Operator": f"op{i}"},
+                    )
+                    for i in range(20)
+                )
+            )
+
+    answers = asyncio.run(storm())
+    codes = sorted(r.status_code for r in answers)
+    assert codes == [202] + [409] * 19, codes
+    refused = [r.json()["detail"] for r in answers if r.status_code == 409]
+    # refused while the answer waits for the scan, or once the scan took it
+    reasons = ("was already accepted for this decision", "no experiment result is waiting")
+    assert all(any(x in r for x in reasons) for r in refused), refused[:3]
+    accepted = next(r for r in answers if r.status_code == 202).json()["queued"]
+    with httpx.Client(base_url=srv.url) as c:
+        wait_for(c, op, lambda s: not s.get("can", {}).get("acknowledge"), timeout=30.0)
+        assert c.post("/api/actions/abort", headers=bearer(op)).status_code == 202
+        wait_for(c, op, lambda s: s.get("phase") in ("holding", "finished"))
+    acts = [a for a, _, _ in _stored_actions(srv)]
+    assert acts.count("acknowledge") + acts.count("redo") == 1
+    assert accepted in acts
