@@ -67,11 +67,22 @@ class HandOver:
         """The ``handover`` part of the result document."""
         return {
             "done": self.done,
-            "written": dict(self.written),
-            "previous": dict(self.previous),
+            "written": _plain(self.written),
+            "previous": _plain(self.previous),
             "reason": self.reason,
             "rolled_back": self.rolled_back,
         }
+
+
+def _plain(values: dict[str, Any]) -> dict[str, Any]:
+    """JSON-safe: a value that is no finite number, string or boolean becomes None."""
+
+    def plain(v: Any) -> bool:
+        if isinstance(v, bool | str) or v is None:
+            return True
+        return isinstance(v, int | float) and math.isfinite(v)
+
+    return {name: v if plain(v) else None for name, v in values.items()}
 
 
 def _nodes(cfg: ControllerNodesConfig) -> dict[str, str]:

@@ -391,6 +391,8 @@ def _run(
         if sup.data.executor is not None:
             sup.data.executor.shutdown(wait=False, cancel_futures=True)
     result = sup.result()
+    if not options.supervise and isinstance(loop.plant, OpcUaPlantConfig):
+        _hand_over(plant, rt, scan, result, listener)
     if options.supervise:
         result = {"commission": result, "monitor": sup.monitor()}
     if store is not None:
@@ -400,6 +402,47 @@ def _run(
         outcome = result["commission"]["outcome"] if options.supervise else result["outcome"]
         store.finish(outcome, result, scan.t)
     return SessionOutcome(result=result, db=options.db, samples=n, supervisor=sup)
+
+
+def _hand_over(
+    plant: Plant, rt: RealTimeController, scan: ScanLoop, result: dict[str, Any], listener: Any
+) -> None:
+    """After an installation over OPC UA: hand the loop over, or say that nothing controls it.
+
+    A tuned loop runs on loopdoctor's PID until the command ends. With
+    ``[plant.controller]`` nodes the final PID is written to the plant's controller,
+    read back and switched to automatic (``result["handover"]``); without them the
+    OP stays where loopdoctor left it, and the result's reason says so.
+    """
+    last = scan.last
+    k, t = (last.k, last.t) if last is not None else (0, 0.0)
+    ctrl = result.get("controller")
+    if result.get("outcome") != "tuned" or ctrl is None or rt.mode != "auto":
+        return
+    hand = getattr(plant, "hand_over", None)
+    done = None if hand is None else hand(ctrl["K"], ctrl["Ti"], ctrl["Td"], ctrl["b"], rt.r)
+    if done is not None:
+        result["handover"] = done.as_dict()
+        listener.event(k, t, "handover", {"text": done.reason, **done.as_dict()})
+        result["reason"] = (
+            "The loop is tuned and the plant's controller runs it in automatic."
+            if done.done
+            else f"The loop is tuned, but {done.reason}; nothing controls it once loopdoctor stops."
+        )
+        return
+    u = rt.u if math.isfinite(rt.u) else math.nan
+    text = (
+        f"loopdoctor's controller ran the loop until now; from here nothing controls it: "
+        f"the plant holds OP at u = {u:.4g} % (manual at the last output). Keep it in "
+        "automatic with loopdoctor supervise, or name the plant controller's nodes in "
+        "[plant.controller] to hand the loop over"
+    )
+    result["handover"] = None
+    listener.event(k, t, "handover", {"text": text, "done": False})
+    result["reason"] = (
+        "The loop is tuned, but nothing controls it once loopdoctor stops: the OP is held "
+        f"at u = {u:.4g} % (no [plant.controller] nodes to hand it over to)."
+    )
 
 
 def _fail_safe(sup: Supervisor, scan: ScanLoop, exc: Exception) -> int:

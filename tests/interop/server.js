@@ -4,7 +4,7 @@
 // The process is first order with dead time, sampled exactly (zero-order hold):
 //   x(k+1) = a·x(k) + K·(1 − a)·(u(k − d) − u0),  y(k) = bias + K·u0 + x(k) + e(k),
 // a = exp(−h/T), d = L/h samples, e white measurement noise (seeded); every h/speed s of wall time the server takes the
-// last OP written (the loop in manual) or the output of its own PI(D) controller
+// last OP written (the loop in manual) or the output of its own PI controller
 // (Loop1.Controller.Mode = "auto"), advances one sample and publishes PV with a
 // new source timestamp. Controller nodes K, Ti, Td, b, Mode let a client hand the
 // loop over to the "plant's" controller.
@@ -129,7 +129,7 @@ async function main() {
     };
     publish();
     const step = () => {
-        if (pid.Mode === "auto") {  // PI(D) on the plant's side, parallel form of the loop file
+        if (pid.Mode === "auto") {  // a PI on the plant's side, in the loop file's form (Td unused)
             const sp = Number.isFinite(pid.SP) ? pid.SP : y;
             const e = sp - y;
             let u = pid.K * (pid.b * sp - y) + pid.I;

@@ -10,6 +10,7 @@ npm packages are missing, unless ``LOOPDOCTOR_REQUIRE_NODE`` is set (CI).
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import datetime
 import json
@@ -198,6 +199,18 @@ estimated_delay = 6.0
 estimated_time_constant = 15.0
 output_limits = [0.0, 100.0]
 """
+    controller = """
+[plant.controller]
+k = "ns=1;s=Loop1.Controller.K"
+ti = "ns=1;s=Loop1.Controller.Ti"
+td = "ns=1;s=Loop1.Controller.Td"
+b = "ns=1;s=Loop1.Controller.b"
+setpoint = "ns=1;s=Loop1.Controller.SP"
+mode = "ns=1;s=Loop1.Controller.Mode"
+auto = "auto"
+manual = "manual"
+"""
+    loop = loop.replace("timeout = 4.0\n", "timeout = 4.0\n" + controller)
     try:
         yield loop
     finally:
@@ -267,3 +280,35 @@ def test_commission_against_a_node_opcua_server(node_plant: Any) -> None:
     assert step["dead_time"] == pytest.approx(PROCESS["dead_time"] + 0.5, abs=1.0)
     assert step["time_constant"] == pytest.approx(PROCESS["time_constant"], rel=0.15)
     assert result["controller"]["robustness"] == pytest.approx(1.4, abs=0.05)
+    # the hand-over: the plant's controller has the final PID, verified, and runs the loop
+    handover = result["handover"]
+    assert handover["done"], handover["reason"]
+    assert handover["previous"]["mode"] == "manual"
+    c = result["controller"]
+    assert handover["written"]["K"] == c["K"] and handover["written"]["Ti"] == c["Ti"]
+    assert handover["written"]["mode"] == "auto"
+    assert "plant's controller runs it in automatic" in result["reason"]
+    values = asyncio.run(_read_controller(root))
+    assert values["Mode"] == "auto"
+    assert values["K"] == pytest.approx(c["K"]) and values["Ti"] == pytest.approx(c["Ti"])
+    assert values["SP"] == pytest.approx(handover["written"]["setpoint"])
+    # and it holds the loop at its setpoint (the server's own PI, bumpless from the last OP)
+    assert abs(values["PV"] - values["SP"]) < 1.0
+
+
+async def _read_controller(root: Path) -> dict[str, Any]:
+    """The node-opcua plant's controller nodes and PV, read a few samples after the hand-over."""
+    from asyncua import Client
+
+    await asyncio.sleep(20 / SPEED)
+    client = Client(f"opc.tcp://127.0.0.1:{json.loads((root / 'server.json').read_text())['port']}")
+    client.application_uri = "urn:loopdoctor:client"
+    keys = f"{root / 'cli.der'},{root / 'cli-key.pem'},{root / 'srv.der'}"
+    await client.set_security_string(f"Basic256Sha256,SignAndEncrypt,{keys}")
+    client.set_user("engineer")
+    client.set_password(NODE_PASSWORD)
+    async with client:
+        names = ["K", "Ti", "Td", "b", "SP", "Mode"]
+        out = {n: await client.get_node(f"ns=1;s=Loop1.Controller.{n}").read_value() for n in names}
+        out["PV"] = await client.get_node("ns=1;s=Loop1.PV").read_value()
+    return out
