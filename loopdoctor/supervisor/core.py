@@ -76,6 +76,8 @@ class Supervisor:
         self._previous: ScanSample | None = None
         self.detector: OscillationDetector | None = None
         self.link_down_since: float | None = None
+        #: how long the link has been down, s of wall time (a remote plant's own clock)
+        self.link_down_wall: float | None = None
         self.link_limit = getattr(loop.plant, "link_loss_abort", 30.0)
         self.done = False
         self.scans = 0
@@ -109,13 +111,19 @@ class Supervisor:
                 if hooks.link_down_for is not None
                 else sample.t - self.link_down_since
             )
+            self.link_down_wall = down if hooks.link_down_for is not None else None
             if down < self.link_limit:
                 return
             d.link_lost = True
         elif self.link_down_since is not None:
+            process = sample.t - self.link_down_since
+            wall = self.link_down_wall
             d.event(
                 "link_restored",
-                text=f"the link is back after {sample.t - self.link_down_since:.1f} s",
+                text=f"the link is back after {process:.1f} s of process time"
+                + ("" if wall is None else f" ({wall:.1f} s of wall time)"),
+                process_time=process,
+                wall_time=wall,
             )
             self.link_down_since = None
             d.link_lost = False

@@ -1,9 +1,12 @@
 """The safety net's sensor watch, fed once per scan.
 
 :class:`SensorWatch` reports a sensor fault — ``offline`` (the plant flags the
-sample bad, or the link is down), ``nan``, ``frozen``, ``spike`` — from the
+sample bad), ``nan``, ``frozen``, ``spike`` — from the
 sample where it is seen until the measurement has been good for a few samples,
-so the chart holds the loop in manual at its last good output meanwhile.  Once
+so the chart holds the loop in manual at its last good output meanwhile.  A
+sample taken while the link to the plant is down says nothing about the sensor:
+it leaves the watch as it was (the link check pauses the procedure, and aborts
+the experiment only when the outage outlasts ``link_loss_abort``).  Once
 the noise is known it uses the analysis package's
 :class:`~loopdoctor.analysis.detectors.SensorFaultDetector` (frozen values and
 spikes are judged against the noise and what u can explain); before, only
@@ -53,12 +56,14 @@ class SensorWatch:
     def update(self, s: ScanSample) -> str | None:
         """The fault seen at this sample (or still being cleared), or None."""
         seen: str | None
+        if not s.link_ok:  # the link, not the sensor: no verdict on the sensor either way
+            return self.fault
         # a single "uncertain" sample (a remote plant's scan without a new sample) is
         # only a hold of the output; three in a row are a fault
         self.uncertain_run = self.uncertain_run + 1 if s.status == "uncertain" else 0
         if s.link_ok and s.status == "uncertain" and self.uncertain_run < 3:
             seen = None
-        elif not s.link_ok or s.status != "good":
+        elif s.status != "good":
             seen = "offline"
         elif not math.isfinite(s.y):
             seen = "nan"
