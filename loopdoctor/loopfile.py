@@ -226,6 +226,7 @@ class OpcUaPlantConfig:
     speed: float = 1.0
     timeout: float = 4.0
     link_loss_abort: float = 30.0
+    link_give_up: float = 600.0
     sample_wait: float | None = None
     installed: str | None = None
     controller: ControllerNodesConfig | None = None
@@ -604,6 +605,14 @@ def _opcua(t: _Table, h: float) -> OpcUaPlantConfig:
     speed = t.get("speed", _positive, 1.0)
     timeout = t.get("timeout", _positive, 4.0)
     link_loss_abort = t.get("link_loss_abort", _positive, 30.0)
+    link_give_up = t.get("link_give_up", _positive, 600.0)
+    if link_give_up < link_loss_abort:
+        raise LoopFileError(
+            "plant.link_give_up",
+            link_give_up,
+            f"at least plant.link_loss_abort ({link_loss_abort:g} s): the experiment is "
+            "aborted first, the session given up later",
+        )
     sample_wait = t.opt("sample_wait", _positive)
     installed = t.opt("installed", _string)
     optional_nodes: tuple[tuple[str, str | None], ...] = (
@@ -630,6 +639,7 @@ def _opcua(t: _Table, h: float) -> OpcUaPlantConfig:
             "speed",
             "timeout",
             "link_loss_abort",
+            "link_give_up",
             "sample_wait",
             "installed",
             "controller",
@@ -647,6 +657,7 @@ def _opcua(t: _Table, h: float) -> OpcUaPlantConfig:
         speed=speed,
         timeout=timeout,
         link_loss_abort=link_loss_abort,
+        link_give_up=link_give_up,
         sample_wait=sample_wait,
         installed=installed,
         controller=controller,

@@ -23,6 +23,9 @@ from loopdoctor.supervisor.data import Listener, LoopData, PlantHooks
 from loopdoctor.supervisor.results import Outcome
 from loopdoctor.supervisor.safety import SensorWatch
 
+#: While the link to the plant is down, the story says so again every this many s.
+LINK_STATUS_EVERY = 30.0
+
 __all__ = ["Supervisor"]
 
 
@@ -79,6 +82,8 @@ class Supervisor:
         #: how long the link has been down, s of wall time (a remote plant's own clock)
         self.link_down_wall: float | None = None
         self.link_limit = getattr(loop.plant, "link_loss_abort", 30.0)
+        self.link_give_up: float = getattr(loop.plant, "link_give_up", 600.0)
+        self.link_status_at = LINK_STATUS_EVERY
         self.done = False
         self.scans = 0
 
@@ -112,10 +117,27 @@ class Supervisor:
                 else sample.t - self.link_down_since
             )
             self.link_down_wall = down if hooks.link_down_for is not None else None
+            if down >= self.link_status_at:  # say it again, every LINK_STATUS_EVERY s
+                self.link_status_at = down + LINK_STATUS_EVERY
+                d.event(
+                    "link_down",
+                    text=f"the link to the plant has been down for {down:.0f} s; "
+                    f"giving up after {self.link_give_up:g} s",
+                    down=down,
+                )
+            if down >= self.link_give_up:
+                d.outcome = d.outcome or Outcome.FAILED
+                d.reason = (
+                    f"The link to the plant was down for {down:.0f} s "
+                    f"(plant.link_give_up = {self.link_give_up:g} s): gave up."
+                )
+                self.done = True
+                return
             if down < self.link_limit:
                 return
             d.link_lost = True
         elif self.link_down_since is not None:
+            self.link_status_at = LINK_STATUS_EVERY
             process = sample.t - self.link_down_since
             wall = self.link_down_wall
             d.event(

@@ -85,3 +85,25 @@ def test_a_14_s_link_loss_in_the_step_test_pauses_it_and_the_installation_goes_o
     assert lost.k == 600
     assert back.detail["process_time"] == pytest.approx(14.0)
     assert "14.0 s of process time" in back.detail["text"]
+
+
+def test_a_permanent_link_loss_aborts_the_experiment_then_gives_up_with_one_message(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    loop = load_loopfile(EXAMPLES / "paper.toml")
+    monkeypatch.setattr(session, "open_plant", lambda lf, u0: _Blip(lf, u0, 600, 10**9))
+    db = tmp_path / "s.db"
+    out = run_session(loop, SessionOptions(db=db))
+    r = out.result
+    assert r["outcome"] == "failed"
+    assert r["reason"] == (
+        "The link to the plant was down for 600 s (plant.link_give_up = 600 s): gave up."
+    )
+    with SessionStore.open(db) as store:
+        aborts = [str(e.detail.get("reason")) for e in store.events("abort")]
+        status = [e.detail["text"] for e in store.events("link_down")]
+    # the experiment stopped at link_loss_abort (30 s), for the link, not the sensor
+    assert aborts and all("link" in a and "sensor" not in a for a in aborts), aborts
+    # the story said it every 30 s meanwhile
+    assert len(status) == 20
+    assert status[0] == "the link to the plant has been down for 30 s; giving up after 600 s"
