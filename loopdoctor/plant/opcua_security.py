@@ -11,6 +11,7 @@ sessions a client opens over a None channel anyway.
 from __future__ import annotations
 
 import contextlib
+import hmac
 import logging
 from typing import TYPE_CHECKING, Any
 
@@ -29,15 +30,18 @@ if TYPE_CHECKING:  # asyncua's annotations are partial: Any here
     CryptographyNone: Any
     SecurityPolicyNone: Any
     ServiceError: Any
+    User: Any
+    UserRole: Any
     security_policies: Any
     ua: Any
 else:
     from asyncua import ua
     from asyncua.common.utils import ServiceError
     from asyncua.crypto import security_policies
+    from asyncua.crypto.permission_rules import User, UserRole
     from asyncua.crypto.security_policies import CryptographyNone, SecurityPolicyNone
 
-__all__ = ["ServerRefusal", "check_endpoint", "refuse_sessions_over_none"]
+__all__ = ["LoginCheck", "ServerRefusal", "check_endpoint", "refuse_sessions_over_none"]
 
 _log = logging.getLogger("loopdoctor.plant.opcua_server")
 
@@ -186,3 +190,33 @@ def refuse_sessions_over_none(server: Any) -> None:
     if not isinstance(factories, list):  # asyncua changed: fail closed, never serve open
         raise RuntimeError("this asyncua cannot be made to refuse security policy None")
     factories.append(_DiscoveryOnlyNone(factories))
+
+
+class LoginCheck:
+    """asyncua user manager: one user name and password (compared in constant time)."""
+
+    def __init__(self, username: str, password: str | None, anonymous: bool) -> None:
+        self.username = username
+        self.password = password
+        self.anonymous = anonymous
+
+    def get_user(
+        self,
+        iserver: Any,
+        username: str | None = None,
+        password: str | None = None,
+        certificate: Any = None,
+    ) -> User | None:
+        if username is None:
+            if self.anonymous:
+                return User(role=UserRole.User, name="anonymous")
+            _log.warning("anonymous login rejected: a user name and password are required")
+            return None
+        ok = self.password is not None and password is not None
+        ok = hmac.compare_digest(username.encode(), self.username.encode()) and ok
+        if ok and password is not None and self.password is not None:
+            ok = hmac.compare_digest(password.encode(), self.password.encode())
+        if not ok:
+            _log.warning("login of user %r rejected: wrong user name or password", username)
+            return None
+        return User(role=UserRole.User, name=username)

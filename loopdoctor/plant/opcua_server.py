@@ -47,7 +47,6 @@ import contextlib
 import dataclasses
 import datetime
 import hashlib
-import hmac
 import json
 import logging
 import math
@@ -68,7 +67,7 @@ from loopdoctor.plant.certs import (
     default_pki_dir,
     prepare_pki,
 )
-from loopdoctor.plant.opcua_security import refuse_sessions_over_none
+from loopdoctor.plant.opcua_security import LoginCheck, refuse_sessions_over_none
 from loopdoctor.plant.simulated import SimulatedPlant
 
 if TYPE_CHECKING:  # asyncua's annotations are partial (NewTypes, implicit re-exports): Any here
@@ -77,13 +76,10 @@ if TYPE_CHECKING:  # asyncua's annotations are partial (NewTypes, implicit re-ex
     Server: Any
     ServiceError: Any
     TrustStore: Any
-    User: Any
-    UserRole: Any
     ua: Any
 else:
     from asyncua import Server, ua
     from asyncua.common.utils import ServiceError
-    from asyncua.crypto.permission_rules import User, UserRole
     from asyncua.crypto.truststore import TrustStore
     from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 
@@ -150,36 +146,6 @@ class PlantServerSettings:
     lockstep: bool = False
     state_file: Path | None = None
     prefix: str = "Loop1"
-
-
-class _Users:
-    """asyncua user manager: one user name and password (compared in constant time)."""
-
-    def __init__(self, username: str, password: str | None, anonymous: bool) -> None:
-        self.username = username
-        self.password = password
-        self.anonymous = anonymous
-
-    def get_user(
-        self,
-        iserver: Any,
-        username: str | None = None,
-        password: str | None = None,
-        certificate: Any = None,
-    ) -> User | None:
-        if username is None:
-            if self.anonymous:
-                return User(role=UserRole.User, name="anonymous")
-            _log.warning("anonymous login rejected: a user name and password are required")
-            return None
-        ok = self.password is not None and password is not None
-        ok = hmac.compare_digest(username.encode(), self.username.encode()) and ok
-        if ok and password is not None and self.password is not None:
-            ok = hmac.compare_digest(password.encode(), self.password.encode())
-        if not ok:
-            _log.warning("login of user %r rejected: wrong user name or password", username)
-            return None
-        return User(role=UserRole.User, name=username)
 
 
 def _write_node_by_node(server: Server) -> None:
@@ -268,7 +234,9 @@ class PlantServer:
         # _validate_client says it in one line, with what to do
         logging.getLogger("asyncuagds.validate").setLevel(logging.CRITICAL)
         s = self.settings
-        users = _Users(s.username, s.password, anonymous=s.allow_insecure and s.password is None)
+        users = LoginCheck(
+            s.username, s.password, anonymous=s.allow_insecure and s.password is None
+        )
         server = Server(user_manager=users)
         await server.init()  # the standard address space: seconds on a busy machine
         server.set_endpoint(s.endpoint)
