@@ -350,14 +350,23 @@ class SimulatedPlant:
         }
 
     def restore(self, state: dict[str, Any]) -> None:
-        """Continue from a :meth:`state` of a plant built from the same config."""
+        """Continue from a :meth:`state` of a plant built from the same config.
+
+        Raises
+        ------
+        ValueError
+            For a state of a plant with another configuration, or one saved
+            before the plant's state lived in the simulator's arrays.
+        """
+        if "arrays" not in state:
+            raise ValueError("the saved plant state is of an older loopdoctor; start afresh")
+        values = [math.nan if v is None else float(v) for v in state["arrays"]]
+        if len(values) != self._S.size:
+            raise ValueError("the saved state is not of a plant with this configuration")
         self.k = int(state["k"])
         self.u = float(state["u"])
         vc = dict(state["valve_config"])
         self.valve = ValveConfig(**{**vc, "range": (float(vc["range"][0]), float(vc["range"][1]))})
-        values = [math.nan if v is None else float(v) for v in state["arrays"]]
-        if len(values) != self._S.size:
-            raise ValueError("the saved state is not of a plant with this configuration")
         self._S[:] = values
         self.installed_at = state["installed_at"]
         self.repairs = int(state["repairs"])

@@ -132,3 +132,14 @@ def test_valve_event_and_repair() -> None:
     assert p.valve.model == "linear" and p.repairs == 1
     run = run_open_loop(p.config, [50.0, 51.0])
     assert run.valve_position.tolist() == [50.0, 50.0]  # a fresh plant with the backlash
+
+
+def test_restore_refuses_a_foreign_state() -> None:
+    p = _plant(std=0.1)
+    with pytest.raises(ValueError, match="older"):
+        p.restore({"k": 3, "process": {"x": [0.0], "buffer": [50.0]}})
+    other = SimulatedPlant(parse_loopfile(LOOP.format(extra="", std=0.1, tf=0.0)).plant, 50.0)  # type: ignore[arg-type]
+    state = other.state()
+    state["arrays"] = state["arrays"][:-1]  # a plant with a shorter delay line
+    with pytest.raises(ValueError, match="configuration"):
+        p.restore(state)
