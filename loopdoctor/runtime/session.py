@@ -391,8 +391,10 @@ def _run(
         if sup.data.executor is not None:
             sup.data.executor.shutdown(wait=False, cancel_futures=True)
     result = sup.result()
-    if not options.supervise and isinstance(loop.plant, OpcUaPlantConfig):
-        _hand_over(plant, rt, scan, result, listener)
+    if isinstance(loop.plant, OpcUaPlantConfig):
+        result["link"] = _link_counts(plant)
+        if not options.supervise:
+            _hand_over(plant, rt, scan, result, listener)
     if options.supervise:
         result = {"commission": result, "monitor": sup.monitor()}
     if store is not None:
@@ -402,6 +404,20 @@ def _run(
         outcome = result["commission"]["outcome"] if options.supervise else result["outcome"]
         store.finish(outcome, result, scan.t)
     return SessionOutcome(result=result, db=options.db, samples=n, supervisor=sup)
+
+
+def _link_counts(plant: Plant) -> dict[str, int] | None:
+    """What the link to a remote plant delivered and missed (the result's ``link``)."""
+    stats = getattr(plant, "stats", None)
+    if stats is None:
+        return None
+    return {
+        "samples": stats.samples,
+        "missed_scans": stats.stale,  # scans that found no new sample in time
+        "superseded": stats.superseded,  # samples overtaken before a scan took them
+        "reconnects": stats.reconnects,
+        "writes": stats.writes,
+    }
 
 
 def _hand_over(

@@ -280,6 +280,9 @@ def test_commission_against_a_node_opcua_server(node_plant: Any) -> None:
     assert step["dead_time"] == pytest.approx(PROCESS["dead_time"] + 0.5, abs=1.0)
     assert step["time_constant"] == pytest.approx(PROCESS["time_constant"], rel=0.15)
     assert result["controller"]["robustness"] == pytest.approx(1.4, abs=0.05)
+    link = result["link"]  # every scan's sample counted: delivered or missed
+    assert link["samples"] > 1000 and link["reconnects"] == 0
+    assert link["missed_scans"] < 0.05 * link["samples"], link
     # the hand-over: the plant's controller has the final PID, verified, and runs the loop
     handover = result["handover"]
     assert handover["done"], handover["reason"]
