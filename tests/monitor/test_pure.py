@@ -13,11 +13,6 @@ import loopdoctor.monitor
 
 ROOT = Path(loopdoctor.monitor.__file__).parent
 
-#: Modules that are not pure yet, with the work that replaces them.
-KNOWN_IMPURE = {
-    "simloop.py": "task A replaces it with the one simulator",
-}
-
 FORBIDDEN_MODULES = (
     "loopdoctor.plant",
     "loopdoctor.store",
@@ -85,7 +80,7 @@ def test_the_checker_sees_imports_and_writes(tmp_path: Path) -> None:
 
 
 def test_monitor_modules_import_no_io_and_write_no_file() -> None:
-    files = sorted(p for p in ROOT.rglob("*.py") if p.name not in KNOWN_IMPURE)
+    files = sorted(ROOT.rglob("*.py"))
     assert len(files) >= 5
     found = {p.name: offences(p) for p in files}
     assert {k: v for k, v in found.items() if v} == {}
