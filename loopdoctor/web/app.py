@@ -188,8 +188,10 @@ def create_app(console: Console, tokens: Tokens, *, loopback_only: bool = True) 
 
     @app.exception_handler(RequestValidationError)
     async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
-        # FastAPI's shape; NaN/inf inputs become null (JSON has no such numbers)
-        return JSONResponse(status_code=422, content={"detail": clean(list(exc.errors()))})
+        # FastAPI's shape, but an error names the field and the value it refused, never the
+        # whole request (a 422 that echoes its input is a reflection anyone can aim);
+        # NaN/inf become null (JSON has no such numbers)
+        return JSONResponse(status_code=422, content={"detail": clean(_brief(exc.errors()))})
 
     @app.exception_handler(LoopFileError)
     async def loopfile_error(request: Request, exc: LoopFileError) -> JSONResponse:
@@ -239,6 +241,8 @@ def create_app(console: Console, tokens: Tokens, *, loopback_only: bool = True) 
 
     @app.post("/api/report")
     async def report(role: Annotated[Role, Depends(role_of)]) -> dict[str, str]:
+        # viewers may ask for the report too: one build at a time, none for an unchanged
+        # session (console.report), so no one can queue builds
         return {"url": await console.report()}
 
     @app.get("/reports/{key}/{name}", include_in_schema=False)
@@ -251,21 +255,44 @@ def create_app(console: Console, tokens: Tokens, *, loopback_only: bool = True) 
             raise HTTPException(404, "no such file")
         return FileResponse(path)
 
+    pending_sockets = [0]
+
     @app.websocket("/ws")
     async def ws(websocket: WebSocket) -> None:
-        await websocket.accept()
+        origin = websocket.headers.get("origin")
+        if origin is not None and not _same_origin(origin, websocket.headers.get("host")):
+            await _close(websocket, 4403)  # another site's page: refused before the handshake
+            return
+        if pending_sockets[0] >= MAX_PENDING_SOCKETS:
+            await _close(websocket, 4429)  # too many sockets that have not shown a token yet
+            return
+        pending_sockets[0] += 1
+        try:
+            await websocket.accept()
+            authorised = await _first_message(websocket)
+        finally:
+            pending_sockets[0] -= 1
+        if authorised is None:
+            return
+        await _serve_socket(websocket, authorised)
+
+    async def _first_message(websocket: WebSocket) -> tuple[Role, dict[str, Any]] | None:
         try:
             first = json.loads(await asyncio.wait_for(websocket.receive_text(), 10.0))
         except (TimeoutError, ValueError, WebSocketDisconnect):
             await _close(websocket, 4400)
-            return
+            return None
         if not isinstance(first, dict):
             await _close(websocket, 4400)
-            return
+            return None
         role = tokens.role(first.get("token") if isinstance(first.get("token"), str) else None)
         if role is None:
             await _close(websocket, 4401)
-            return
+            return None
+        return role, first
+
+    async def _serve_socket(websocket: WebSocket, authorised: tuple[Role, dict[str, Any]]) -> None:
+        role, first = authorised
         client, hello = await console.hub.connect(
             role,
             session=_int(first.get("session")),
@@ -304,6 +331,32 @@ def create_app(console: Console, tokens: Tokens, *, loopback_only: bool = True) 
 async def _close(ws: WebSocket, code: int) -> None:
     with contextlib.suppress(Exception):
         await ws.close(code)
+
+
+#: WebSockets accepted but not yet past their token (each waits at most 10 s for it).
+MAX_PENDING_SOCKETS = 8
+
+
+def _same_origin(origin: str, host: str | None) -> bool:
+    """Whether a browser's Origin header names the console itself (scheme://host[:port])."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(origin)
+    return host is not None and parts.scheme in ("http", "https") and parts.netloc == host
+
+
+def _brief(errors: Any) -> list[dict[str, Any]]:
+    """Validation errors without the request echoed back: a scalar input stays (it is the
+    refused value), a structure or a long text is left out."""
+    out = []
+    for error in errors:
+        e = dict(error)
+        value = e.pop("input", None)
+        brief = {k: v for k, v in e.items() if k not in ("url", "ctx")}
+        if isinstance(value, bool | int | float) or (isinstance(value, str) and len(value) <= 40):
+            brief["input"] = value
+        out.append(brief)
+    return out
 
 
 def _int(v: Any) -> int | None:

@@ -189,6 +189,8 @@ class Console:
         self._answered: dict[tuple[Any, ...], tuple[str, str]] = {}
         self._aio: asyncio.AbstractEventLoop | None = None
         self._report_lock: asyncio.Lock | None = None
+        #: (session number, newest sample, phase) of the last report built, and its URL
+        self._report_cache: tuple[tuple[Any, ...], str] | None = None
         self._closing = False
 
     # ------------------------------------------------------------------ wiring
@@ -468,6 +470,12 @@ class Console:
         from loopdoctor.report import build_report
 
         assert self._report_lock is not None
+        version = (self.number, self.hub.state.get("k"), self.phase)
+        cached = self._report_cache
+        if cached is not None and cached[0] == version:
+            return cached[1]  # nothing new since the last build
+        if self._report_lock.locked():
+            raise Conflict("a report is being built now; ask again when it is done")
         async with self._report_lock:
             out = sess.db.parent / f"{sess.db.stem}-report"
             rep = await asyncio.to_thread(build_report, sess.db, out)
@@ -475,7 +483,9 @@ class Console:
         self.reports[cap] = out
         while len(self.reports) > 32:
             self.reports.pop(next(iter(self.reports)))
-        return f"/reports/{cap}/{rep.html_path.name}"
+        url = f"/reports/{cap}/{rep.html_path.name}"
+        self._report_cache = (version, url)
+        return url
 
     # ------------------------------------------------------------------ end
 

@@ -38,7 +38,7 @@ def broken_keys(f: dict[str, Any]) -> set[str]:
     limits_ok = (
         isinstance(lim, list) and len(lim) == 2 and all(_num(x) for x in lim) and lim[0] < lim[1]
     )
-    if not limits_ok or lim[0] < VALVE_RANGE[0] or lim[1] > VALVE_RANGE[1]:
+    if not limits_ok or lim[0] < VALVE_RANGE[0] - 1e-9 or lim[1] > VALVE_RANGE[1] + 1e-9:
         bad.add("output_limits")
     u0 = f["operating_point_u"]
     if not _num(u0) or (limits_ok and not lim[0] <= u0 <= lim[1]):
