@@ -24,21 +24,10 @@ ARCHITECTURE = REPO / "docs" / "ARCHITECTURE.md"
 
 #: Violations known today, each with the work that removes it.  The coordinator
 #: deletes an entry once that work has landed; any violation not listed fails.
-KNOWN_VIOLATIONS: dict[str, str] = {
-    # The supervisor reads ScanSample from the runtime that produces it (task C
-    # moves ScanSample below the supervisor).
-    "loopdoctor.supervisor.core -> loopdoctor.runtime.scan": "task C: supervisor -> runtime",
-    "loopdoctor.supervisor.data -> loopdoctor.runtime.scan": "task C: supervisor -> runtime",
-    "loopdoctor.supervisor.safety -> loopdoctor.runtime.scan": "task C: supervisor -> runtime",
-    # The labelled-data generator runs the batch closed-loop simulator, which
-    # lives in the runtime (task A's one simulator); historian is below runtime.
-    "loopdoctor.historian.dataset -> loopdoctor.runtime.simulate": "task A: the batch simulator",
-}
+KNOWN_VIOLATIONS: dict[str, str] = {}
 
 #: Layers named in the architecture that do not exist yet, with the work that creates them.
-KNOWN_MISSING_LAYERS: dict[str, str] = {
-    "model": "task B creates loopdoctor/model (the one process model)",
-}
+KNOWN_MISSING_LAYERS: dict[str, str] = {}
 
 
 @dataclass(frozen=True, slots=True)

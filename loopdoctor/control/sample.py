@@ -7,11 +7,12 @@ produces them (``loopdoctor.runtime.scan`` re-exports it).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
-from loopdoctor.plant.base import SampleStatus
+__all__ = ["SampleStatus", "ScanSample"]
 
-__all__ = ["ScanSample"]
+#: The quality of a sample as the plant reports it (the plant layer re-exports it).
+SampleStatus = Literal["good", "uncertain", "bad"]
 
 
 class ScanSample(NamedTuple):

@@ -37,7 +37,7 @@ from loopdoctor.loopfile import (
     ValveConfig,
 )
 from loopdoctor.model import ProcessModel
-from loopdoctor.runtime.simulate import run_closed_loop
+from loopdoctor.plant.batch import run_closed_loop
 
 __all__ = ["KINDS", "LabelledLoop", "generate", "main"]
 

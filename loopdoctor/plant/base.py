@@ -13,11 +13,11 @@ A plant never reads the wall clock; pacing belongs to the runtime's clock.
 from __future__ import annotations
 
 import math
-from typing import Literal, NamedTuple, Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
+
+from loopdoctor.control.sample import SampleStatus
 
 __all__ = ["Measurement", "Plant", "SampleStatus"]
-
-SampleStatus = Literal["good", "uncertain", "bad"]
 
 
 class Measurement(NamedTuple):
