@@ -10,7 +10,6 @@ file opens offline.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -165,7 +164,7 @@ def _summary(info: SessionInfo, result: dict[str, Any] | None) -> str:
     rows: list[tuple[str, Any]] = [
         ("outcome", _outcome_badge(info.outcome) if info.finished else _outcome_badge(None)),
         ("reason", esc(reason) if reason else "—"),
-        ("command", esc(" ".join([info.command, *info.argv]) if info.argv else info.command)),
+        ("command", esc(_command_line(info.command, info.argv))),
         ("loop file", esc(info.loop_source or "—")),
         ("started", esc(fmt_wall(info.started_at))),
         ("finished", esc(fmt_wall(info.finished_at))),
@@ -398,9 +397,18 @@ def _charts(charts: list[StoredChart], records: list[ChartRecord], t_end: float)
     return "\n".join(parts)
 
 
+def _command_line(command: str, argv: Sequence[str]) -> str:
+    """``loopdoctor serve LOOP.toml …`` as typed (argv holds the command already)."""
+    words = list(argv)
+    if not words or words[0] != command:
+        words.insert(0, command)
+    return "loopdoctor " + " ".join(words)
+
+
 def _compact(d: dict[str, Any], skip: Sequence[str] = (), limit: int = 300) -> str:
+    """An event's details for a person: ``key: value; …`` with readable numbers, not JSON."""
     rest = {k: v for k, v in d.items() if k not in skip}
     if not rest:
         return ""
-    text = json.dumps(rest, separators=(", ", ": "), default=str)
+    text = fmt(rest)
     return text if len(text) <= limit else text[: limit - 1] + "…"

@@ -64,10 +64,15 @@ def esc(value: Any) -> str:
 def fmt(value: Any) -> str:
     """A value for a table cell: numbers to 4 significant digits, None as an em dash.
 
+    Large numbers are written out in groups of three digits (a duration of
+    14 400 s, not 1.44e+04); mappings as ``key: value`` pairs, not JSON.
+
     Examples
     --------
     >>> fmt(0.88123), fmt(69.0), fmt(None), fmt(True), fmt([1.0, 2.5])
     ('0.8812', '69', '—', 'yes', '1, 2.5')
+    >>> fmt(14400.0), fmt(123456.7), fmt({"cause": "valve_stiction", "size": 2.04})
+    ('14 400', '123 457', 'cause: valve_stiction; size: 2.04')
     """
     if value is None:
         return "—"
@@ -80,13 +85,15 @@ def fmt(value: Any) -> str:
             return "NaN"
         if math.isinf(value):
             return "∞" if value > 0 else "−∞"
+        if 1e4 <= abs(value) < 1e15:
+            return f"{value:,.0f}".replace(",", " ")
         return f"{value:.4g}"
     if isinstance(value, list | tuple):
         if all(not isinstance(v, dict | list | tuple) for v in value):
             return ", ".join(fmt(v) for v in value)
-        return json.dumps(value)
+        return json.dumps(value, ensure_ascii=False)
     if isinstance(value, dict):
-        return json.dumps(value)
+        return "; ".join(f"{k}: {fmt(v)}" for k, v in value.items())
     return str(value)
 
 
