@@ -47,11 +47,62 @@ def register(sub: Any) -> None:
         "later sessions go beside it: console-2.db, console-3.db, ...",
     )
     p.add_argument(
+        "--tls-cert",
+        metavar="FILE",
+        help="PEM certificate: serve HTTPS (needed with --tls-key for a non-loopback --host)",
+    )
+    p.add_argument("--tls-key", metavar="FILE", help="PEM private key of --tls-cert")
+    p.add_argument(
+        "--insecure-http",
+        action="store_true",
+        help="allow plain HTTP on a non-loopback --host (tokens then travel unencrypted)",
+    )
+    p.add_argument(
+        "--allowed-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="a host name the console is reached by beyond loopback (repeatable; default: "
+        "this machine's name and the --host address)",
+    )
+    p.add_argument(
         "--no-supervise",
         action="store_true",
         help="end after the installation instead of supervising the loop",
     )
     p.set_defaults(func=run)
+
+
+def _exposure(args: argparse.Namespace) -> Any:
+    """TLS and host names, checked before anything binds (exit 2 on a bad combination)."""
+    import socket
+
+    from loopdoctor.web.server import Exposure, is_loopback
+
+    cert, key = args.tls_cert, args.tls_key
+    if (cert is None) != (key is None):
+        missing = "--tls-key" if key is None else "--tls-cert"
+        raise UsageError(
+            f"{missing}: needed together with {'--tls-cert' if key is None else '--tls-key'}"
+        )
+    for flag, path in (("--tls-cert", cert), ("--tls-key", key)):
+        if path is not None and not Path(path).is_file():
+            raise UsageError(f"{flag} {path!r}: no such file (a PEM file is needed)")
+    if not is_loopback(args.host) and cert is None and not args.insecure_http:
+        raise UsageError(
+            f"--host {args.host}: beyond loopback the console needs TLS (--tls-cert and "
+            "--tls-key), or --insecure-http to serve plain HTTP on purpose"
+        )
+    names = list(args.allowed_host)
+    if not is_loopback(args.host):
+        names += [socket.gethostname(), socket.getfqdn()]
+        if args.host not in ("0.0.0.0", "::", ""):
+            names.append(args.host)
+    return Exposure(
+        tls_cert=None if cert is None else Path(cert),
+        tls_key=None if key is None else Path(key),
+        allowed_hosts=tuple(dict.fromkeys(n for n in names if n)),
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,28 +124,34 @@ def run(args: argparse.Namespace) -> int:
         check_db(db)  # an unfinished session there is refused now, not at Start
     except Conflict as exc:
         raise UsageError(str(exc)) from None
+    exposure = _exposure(args)
     tokens = Tokens.from_env()
     sock = bind(args.host, args.port)
     host, port = sock.getsockname()[:2]
     shown = f"[{host}]" if ":" in str(host) else str(host)
-    base = f"http://{shown}:{port}/"
+    scheme = "https" if exposure.tls_cert is not None else "http"
+    base = f"{scheme}://{shown}:{port}/"
     console = make_console(
         loop, db, speed=speed, supervise=not args.no_supervise, argv=list(sys.argv[1:])
     )
     print(f"loopdoctor console for {args.loop} at {base} (speed {speed:g}×)")
-    print(f"  operator: {base}#token={tokens.operator}")
-    print(f"  viewer:   {base}#token={tokens.viewer}")
-    if not tokens.generated:
-        print("  (tokens from LOOPDOCTOR_TOKEN / LOOPDOCTOR_VIEWER_TOKEN)")
-    if not is_loopback(str(host)):
+    if tokens.generated:
+        print(f"  operator: {base}#token={tokens.operator}")
+        print(f"  viewer:   {base}#token={tokens.viewer}")
+    else:  # the user has them: a terminal log is no place to repeat secrets
         print(
-            f"  warning: listening on {host}, reachable from other machines; "
-            "the tokens travel unencrypted over plain HTTP",
+            f"  operator and viewer: {base} (tokens from LOOPDOCTOR_TOKEN / "
+            "LOOPDOCTOR_VIEWER_TOKEN, not shown)"
+        )
+    if not is_loopback(str(host)) and exposure.tls_cert is None:
+        print(
+            f"  warning: listening on {host} over plain HTTP (--insecure-http): the tokens "
+            "travel unencrypted",
             file=sys.stderr,
         )
     print(f"  session file: {db}")
     sys.stdout.flush()
     with contextlib.suppress(KeyboardInterrupt):  # uvicorn re-raises Ctrl-C after shutting down
-        serve_console(console, tokens, sock)
+        serve_console(console, tokens, sock, exposure)
     print("loopdoctor console stopped")
     return 0

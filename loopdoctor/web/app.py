@@ -122,7 +122,13 @@ def _unprocessable(field: str, value: Any, msg: str) -> JSONResponse:
     )
 
 
-def create_app(console: Console, tokens: Tokens, *, loopback_only: bool = True) -> FastAPI:
+def create_app(
+    console: Console,
+    tokens: Tokens,
+    *,
+    loopback_only: bool = True,
+    allowed_hosts: tuple[str, ...] = (),
+) -> FastAPI:
     """The console's application.
 
     Parameters
@@ -148,12 +154,14 @@ def create_app(console: Console, tokens: Tokens, *, loopback_only: bool = True) 
 
     app = FastAPI(title="loopdoctor console", lifespan=lifespan, docs_url=None, redoc_url=None)
     app.state.console = console
-    if loopback_only:
-        from starlette.middleware.trustedhost import TrustedHostMiddleware
+    from starlette.middleware.trustedhost import TrustedHostMiddleware
 
-        app.add_middleware(
-            TrustedHostMiddleware, allowed_hosts=["127.0.0.1", "localhost", "[::1]", "::1"]
-        )
+    # the Host guard (DNS rebinding) holds on every bind: loopback names, plus the
+    # names a non-loopback console is reached by
+    allowed = ["127.0.0.1", "localhost", "[::1]", "::1"]
+    if not loopback_only:
+        allowed += list(allowed_hosts)
+    app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed)
 
     @app.middleware("http")
     async def headers(request: Request, call_next: Any) -> Response:

@@ -11,6 +11,7 @@ import ipaddress
 import socket
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import uvicorn
@@ -22,7 +23,7 @@ from loopdoctor.web.console import Console
 from loopdoctor.web.hub import Hub
 from loopdoctor.web.tokens import Tokens
 
-__all__ = ["ConsoleServer", "bind", "is_loopback", "make_console", "serve_console"]
+__all__ = ["ConsoleServer", "Exposure", "bind", "is_loopback", "make_console", "serve_console"]
 
 
 def is_loopback(host: str) -> bool:
@@ -76,10 +77,34 @@ def make_console(
     return Console(loop, db, hub or Hub(), speed=speed, supervise=supervise, hold=hold, argv=argv)
 
 
-def _config(console: Console, tokens: Tokens, loopback: bool) -> uvicorn.Config:
-    app = create_app(console, tokens, loopback_only=loopback)
+@dataclass(frozen=True, slots=True)
+class Exposure:
+    """How a console is reached: TLS files, and the host names it answers to.
+
+    Attributes
+    ----------
+    tls_cert, tls_key
+        PEM certificate and key: the console speaks HTTPS (and WSS). A bind
+        beyond loopback needs them, unless plain HTTP was asked for explicitly.
+    allowed_hosts
+        Host names (Host header) a non-loopback console answers besides the
+        loopback names; others get 400 (DNS rebinding).
+    """
+
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    allowed_hosts: tuple[str, ...] = ()
+
+
+def _config(
+    console: Console, tokens: Tokens, loopback: bool, exposure: Exposure | None = None
+) -> uvicorn.Config:
+    exp = exposure or Exposure()
+    app = create_app(console, tokens, loopback_only=loopback, allowed_hosts=exp.allowed_hosts)
     return uvicorn.Config(
         app,
+        ssl_certfile=None if exp.tls_cert is None else str(exp.tls_cert),
+        ssl_keyfile=None if exp.tls_key is None else str(exp.tls_key),
         log_level="warning",
         access_log=False,
         ws="websockets-sansio",
@@ -90,10 +115,12 @@ def _config(console: Console, tokens: Tokens, loopback: bool) -> uvicorn.Config:
     )
 
 
-def serve_console(console: Console, tokens: Tokens, sock: socket.socket) -> None:
+def serve_console(
+    console: Console, tokens: Tokens, sock: socket.socket, exposure: Exposure | None = None
+) -> None:
     """Serve until interrupted (Ctrl-C): the running session is stopped and recorded."""
     host = sock.getsockname()[0]
-    server = uvicorn.Server(_config(console, tokens, is_loopback(str(host))))
+    server = uvicorn.Server(_config(console, tokens, is_loopback(str(host)), exposure))
     server.run(sockets=[sock])
 
 
@@ -109,14 +136,21 @@ class ConsoleServer:
         srv.stop()
     """
 
-    def __init__(self, console: Console, tokens: Tokens, host: str = "127.0.0.1") -> None:
+    def __init__(
+        self,
+        console: Console,
+        tokens: Tokens,
+        host: str = "127.0.0.1",
+        exposure: Exposure | None = None,
+    ) -> None:
         self.console = console
         self.tokens = tokens
         self.sock = bind(host, 0)
         port = self.sock.getsockname()[1]
-        self.url = f"http://{host}:{port}"
-        self.ws_url = f"ws://{host}:{port}/ws"
-        self.server = uvicorn.Server(_config(console, tokens, is_loopback(host)))
+        tls = exposure is not None and exposure.tls_cert is not None
+        self.url = f"{'https' if tls else 'http'}://{host}:{port}"
+        self.ws_url = f"{'wss' if tls else 'ws'}://{host}:{port}/ws"
+        self.server = uvicorn.Server(_config(console, tokens, is_loopback(host), exposure))
         self.thread = threading.Thread(target=self._serve, name="loopdoctor-web", daemon=True)
         self.error: BaseException | None = None
 

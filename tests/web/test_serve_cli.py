@@ -26,7 +26,7 @@ def _env(**extra: str) -> dict[str, str]:
     return env
 
 
-def test_serve_prints_token_urls_acts_and_stops_on_ctrl_c(tmp_path: Path) -> None:
+def test_serve_uses_tokens_from_the_environment_acts_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     db = tmp_path / "c.db"
     op, viewer = "operator-token-0123456789", "viewer-token-0123456789"
     argv = ["serve", LOOP, "--port", "0", "--speed", "200", "--db", str(db)]
@@ -39,13 +39,13 @@ def test_serve_prints_token_urls_acts_and_stops_on_ctrl_c(tmp_path: Path) -> Non
     )
     try:
         assert proc.stdout is not None
-        lines = [proc.stdout.readline() for _ in range(5)]
+        lines = [proc.stdout.readline() for _ in range(3)]
         text = "".join(lines)
-        m = re.search(r"operator: (http://127\.0\.0\.1:\d+/)#token=(\S+)", text)
+        m = re.search(r"operator and viewer: (http://127\.0\.0\.1:\d+/) \(tokens from", text)
         assert m, text
         base = m.group(1)
-        assert m.group(2) == op
-        assert f"#token={viewer}" in text
+        # tokens the user chose are not repeated in the log
+        assert op not in text and viewer not in text
         deadline = time.monotonic() + 20
         with httpx.Client(base_url=base) as c:
             while True:
@@ -100,3 +100,72 @@ def test_serve_refuses_an_unfinished_session_file(
     assert main(["serve", LOOP, "--db", str(db), "--port", "0"]) == 2
     err = capsys.readouterr().err
     assert "unfinished" in err and str(db) in err
+
+
+def test_beyond_loopback_the_console_needs_tls_or_an_explicit_insecure_http(
+    tmp_path: Path,
+) -> None:
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "loopdoctor",
+            "serve",
+            LOOP,
+            "--host",
+            "0.0.0.0",
+            "--port",
+            "0",
+            "--db",
+            str(tmp_path / "c.db"),
+        ],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "--host 0.0.0.0: beyond loopback the console needs TLS" in done.stderr
+    assert not (tmp_path / "c.db").exists()
+    half = subprocess.run(
+        [sys.executable, "-m", "loopdoctor", "serve", LOOP, "--tls-cert", LOOP],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=60,
+    )
+    assert half.returncode == 2 and "--tls-key: needed together with --tls-cert" in half.stderr
+
+
+def test_https_and_the_host_guard_beyond_loopback(tmp_path: Path) -> None:
+    from loopdoctor.loopfile import load_loopfile
+    from loopdoctor.plant.certs import make_certificate
+    from loopdoctor.web.server import ConsoleServer, Exposure, make_console
+    from loopdoctor.web.tokens import Tokens
+
+    cert, key = tmp_path / "console.pem", tmp_path / "console-key.pem"
+    make_certificate(
+        cert,
+        key,
+        common_name="console",
+        uri="urn:test:console",
+        role="server",
+        hostnames=("console.plant.example",),
+    )
+    tokens = Tokens.generate()
+    console = make_console(load_loopfile(LOOP), tmp_path / "c.db", speed=100.0)
+    exposure = Exposure(tls_cert=cert, tls_key=key, allowed_hosts=("console.plant.example",))
+    srv = ConsoleServer(console, tokens, host="0.0.0.0", exposure=exposure).start()
+    try:
+        port = srv.url.rsplit(":", 1)[1]
+        url = f"https://127.0.0.1:{port}"
+        with httpx.Client(base_url=url, verify=False) as c:
+            ok = c.get(
+                "/api/state", headers={**bearer(tokens.viewer), "Host": "console.plant.example"}
+            )
+            assert ok.status_code == 200 and ok.json()["role"] == "viewer"
+            assert c.get("/", headers={"Host": "evil.example"}).status_code == 400
+        with pytest.raises(httpx.TransportError), httpx.Client() as plain:
+            plain.get(f"http://127.0.0.1:{port}/", timeout=5)
+    finally:
+        srv.stop()
