@@ -149,8 +149,16 @@ class Supervisor:
             )
             self.link_down_since = None
             d.link_lost = False
+            if d.experiment is not None:
+                # the plant held a stale output meanwhile: the record has a hole and, for
+                # an experiment that moves u (relay, ramp, steps), a wrong input in it
+                d.link_outage = (
+                    f"the link to the plant was down for {process:.1f} s of process time "
+                    f"during the {d.experiment.kind} experiment"
+                )
         self._monitor(sample)
         record = self.engine.scan(sample.t)
+        d.link_outage = None  # the safety net took it in this scan, or no experiment guards it
         if self.on_record is not None and (record.activated or record.deactivated or record.fired):
             self.on_record(sample.k, sample.t, record)
         self._check_done()

@@ -184,6 +184,8 @@ class LoopData:
         self.supervise = False
         #: why the running experiment's record cannot be used (the safety net redoes it)
         self.redo_request: str | None = None
+        #: the link was down while an experiment ran (it is redone once the link is back)
+        self.link_outage: str | None = None
         self.experiment: Experiment | None = None
         self.max_dev_y = 0.0
         self.max_dev_u = 0.0
@@ -382,6 +384,7 @@ class LoopData:
         "alarm",
         "supervise",
         "redo_request",
+        "link_outage",
         "ne107_installed",
     )
 

@@ -136,6 +136,8 @@ def _recoverable(c: C) -> tuple[RedoReason, str] | None:
             return RedoReason.DEVIATION, why
     if d.redo_request:
         return RedoReason.INCONSISTENT, d.redo_request
+    if d.link_outage:
+        return RedoReason.LINK, d.link_outage
     return None
 
 
@@ -182,6 +184,7 @@ def guarded(
         )
         d.resumed = False
         d.redo_request = None
+        d.link_outage = None
         if reason is RedoReason.DEVIATION and on_deviation is not None:
             on_deviation(d)
         redo(d).redone(reason)

@@ -52,6 +52,7 @@ class RedoReason(StrEnum):
     DEVIATION = "deviation"  # y or u left the allowed band
     INCONSISTENT = "inconsistent"  # a load disturbance, or a record that cannot be used
     SENSOR = "sensor"  # the sensor is good again after a fault
+    LINK = "link"  # the link to the plant was down during the experiment (the plant held u)
 
 
 @dataclass(slots=True)

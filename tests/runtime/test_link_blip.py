@@ -69,7 +69,7 @@ class _Blip:
         return getattr(self.plant, name)
 
 
-def test_a_14_s_link_loss_in_the_step_test_pauses_it_and_the_installation_goes_on(
+def test_a_14_s_link_loss_in_the_step_test_pauses_it_then_redoes_it(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     loop = load_loopfile(EXAMPLES / "paper.toml")
@@ -80,6 +80,11 @@ def test_a_14_s_link_loss_in_the_step_test_pauses_it_and_the_installation_goes_o
     with SessionStore.open(db) as store:
         aborts = [e.detail for e in store.events("abort")]
         assert not [a for a in aborts if "sensor" in str(a.get("reason"))], aborts
+        # the plant held its output meanwhile: the step test is redone, for the link
+        assert [a["reason"] for a in aborts] == [
+            "the link to the plant was down for 14.0 s of process time during the steps "
+            "experiment"
+        ]
         (lost,) = store.events("link_lost")
         (back,) = store.events("link_restored")
     assert lost.k == 600
