@@ -82,8 +82,7 @@ def test_a_14_s_link_loss_in_the_step_test_pauses_it_then_redoes_it(
         assert not [a for a in aborts if "sensor" in str(a.get("reason"))], aborts
         # the plant held its output meanwhile: the step test is redone, for the link
         assert [a["reason"] for a in aborts] == [
-            "the link to the plant was down for 14.0 s of process time during the steps "
-            "experiment"
+            "the link to the plant was down for 14.0 s of process time during the steps experiment"
         ]
         (lost,) = store.events("link_lost")
         (back,) = store.events("link_restored")
