@@ -37,7 +37,6 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from itertools import groupby
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -65,10 +64,12 @@ from loopdoctor.store.sql import (
     INSERT_CHART_RECORD,
     INSERT_EVENT,
     INSERT_EXPERIMENT,
-    INSERT_SAMPLE,
     SAVE_CHART,
     SET_META,
-    rewind,
+    immediate,
+    rewind_and_note,
+    write_rows,
+    writer_state,
 )
 
 __all__ = ["RESUMED_EVENT", "SessionStore"]
@@ -523,12 +524,6 @@ class SessionStore(SessionReader):
             self._max_buffered_k = int(k)
         self._ops.append((sql, row))
 
-    def _write_buffers(self, c: sqlite3.Connection, n_samples: int, n_ops: int) -> None:
-        if n_samples:
-            c.executemany(INSERT_SAMPLE, self._samples[:n_samples])
-        for sql, group in groupby(self._ops[:n_ops], key=lambda op: op[0]):
-            c.executemany(sql, [row for _, row in group])
-
     def _commit(self, extra: list[tuple[str, _Row]]) -> None:
         """One ``BEGIN IMMEDIATE`` transaction: the buffers, then ``extra``; the buffers are
         cleared only once it is committed."""
@@ -537,16 +532,8 @@ class SessionStore(SessionReader):
             # what is buffered now; rows appended meanwhile (another thread) stay buffered
             n_samples, n_ops = len(self._samples), len(self._ops)
             try:
-                c.execute("BEGIN IMMEDIATE")
-                try:
-                    self._write_buffers(c, n_samples, n_ops)
-                    for sql, row in extra:
-                        c.execute(sql, row)
-                    c.execute("COMMIT")
-                except BaseException:
-                    if c.in_transaction:
-                        c.execute("ROLLBACK")
-                    raise
+                with immediate(c):
+                    write_rows(c, self._samples[:n_samples], [*self._ops[:n_ops], *extra])
             except sqlite3.Error as exc:
                 raise StoreError(
                     f"session file {self.path}: cannot write ({describe(exc)})"
@@ -565,7 +552,7 @@ class SessionStore(SessionReader):
                 if self._writer is not None and not self._closed and (self._samples or self._ops):
                     c.execute("BEGIN IMMEDIATE")
                     try:
-                        self._write_buffers(c, len(self._samples), len(self._ops))
+                        write_rows(c, self._samples, self._ops)
                         yield c
                     finally:
                         if c.in_transaction:
@@ -576,16 +563,10 @@ class SessionStore(SessionReader):
                 raise StoreError(f"session file {self.path}: {describe(exc)}") from None
 
     def _load_writer_state(self) -> None:
-        c = self._conn
-        self._last_k = c.execute("SELECT COALESCE(MAX(k), -1) FROM samples").fetchone()[0]
-        self._next_experiment_id = (
-            c.execute("SELECT COALESCE(MAX(id), 0) FROM experiments").fetchone()[0] + 1
-        )
-        self._running_experiments = {
-            r[0] for r in c.execute("SELECT id FROM experiments WHERE status = 'running'")
-        }
-        finished = c.execute("SELECT 1 FROM meta WHERE key = 'outcome'").fetchone()
-        if finished:
+        state = writer_state(self._conn)
+        self._last_k, self._next_experiment_id = state.last_k, state.next_experiment_id
+        self._running_experiments = set(state.running_experiments)
+        if state.finished:
             self._finished = True
             self._writable = False
 
@@ -604,16 +585,7 @@ class SessionStore(SessionReader):
                 "nothing to resume, start the run again"
             )
         try:
-            c.execute("BEGIN IMMEDIATE")
-            try:
-                removed = rewind(c, cp.k)
-                detail = {"checkpoint_k": cp.k, "pid": os.getpid(), "removed": removed}
-                c.execute(INSERT_EVENT, (cp.k, cp.t, RESUMED_EVENT, codec.dumps(detail)))
-                c.execute("COMMIT")
-            except BaseException:
-                if c.in_transaction:
-                    c.execute("ROLLBACK")
-                raise
+            rewind_and_note(c, cp.k, cp.t, RESUMED_EVENT, {"pid": os.getpid()})
         except sqlite3.Error as exc:
             raise StoreError(f"session file {self.path}: cannot resume ({describe(exc)})") from None
         self._load_writer_state()
