@@ -446,7 +446,7 @@ def _hand_over(
             else f"The loop is tuned, but {done.reason}; nothing controls it once loopdoctor stops."
         )
         return
-    u = rt.u if math.isfinite(rt.u) else math.nan
+    u = rt.u
     text = (
         f"loopdoctor's controller ran the loop until now; from here nothing controls it: "
         f"the plant holds OP at u = {u:.4g} % (manual at the last output). Keep it in "
